@@ -130,12 +130,16 @@ def _strict(max_it, cutbacks):
     return KneeRunConfig.model_validate(d)
 
 
+#: a light first frame (5 Newton iterations) and a large jump (25 iterations from the start)
+JUMP = [(1, Kinematics(0.0, 100.0, 0.0, 0.0)), (2, Kinematics(15.0, 3000.0, -5.0, -6.0)),
+        (3, Kinematics(3.0, 1200.0, -1.0, 0.0))]
+
+
 def test_stop_names_the_frame(mesh):
     """A frame that cannot converge stops the run with its name; earlier frames are kept."""
-    frames = [(1, Kinematics(0.0, 800.0, 0.0, 0.0)), (2, Kinematics(6.0, 2500.0, -3.0, -3.0))]
-    res = run_knee_gait(_strict(12, 0), mesh, frames=frames, cycles=1)
+    res = run_knee_gait(_strict(10, 0), mesh, frames=JUMP[:2], cycles=1)
     assert res.error is not None
-    assert "frame 2" in str(res.error) and "2500.0 N" in str(res.error)
+    assert "frame 2" in str(res.error) and "3000.0 N" in str(res.error)
     assert [r.frame for r in res.records] == [1]
 
 
@@ -148,3 +152,27 @@ def test_cutback_recovers_with_history_revert(mesh):
     for r, (_, kin) in zip(res.records, FRAMES[:2]):
         assert abs(r.force_residual_n) <= 1e-5 * kin.axial_force_n
         assert abs(r.tray_force_n - kin.axial_force_n) <= 1e-3 * kin.axial_force_n
+
+
+def test_rerun_resumes_from_checkpoint(mesh, tmp_path):
+    """A stopped run keeps its converged frames in the checkpoint; the rerun continues after them
+    and ends in the same state as a run that never stopped."""
+    from tkrwear_cli.fem.knee_gait import GaitCheckpoint
+
+    frames = JUMP
+    ck = GaitCheckpoint(tmp_path / "ck", key="test")
+    stopped = run_knee_gait(_strict(10, 0), mesh, frames=frames, cycles=1, checkpoint=ck)
+    assert stopped.error is not None and "frame 2" in str(stopped.error)
+    assert [r.frame for r in stopped.records] == [1]
+    resumed = run_knee_gait(_strict(40, 4), mesh, frames=frames, cycles=1, checkpoint=ck)
+    assert resumed.error is None, resumed.error
+    assert resumed.resumed_from == {"cycle": 1, "frame": 2}
+    straight = run_knee_gait(_strict(40, 4), mesh, frames=frames, cycles=1)
+    assert [r.frame for r in resumed.records] == [1, 2, 3]
+    for a, b in zip(resumed.records, straight.records):
+        assert a.ap_micromotion_medial_um == pytest.approx(b.ap_micromotion_medial_um, rel=1e-9, abs=1e-9)
+        assert a.depth_medial_mm == pytest.approx(b.depth_medial_mm, rel=1e-12)
+    assert np.allclose(resumed.cumulative_micromotion_mm, straight.cumulative_micromotion_mm, rtol=1e-9, atol=1e-15)
+    # another key (other mesh or physics) is not resumed from
+    other = GaitCheckpoint(tmp_path / "ck", key="other")
+    assert other.load(__import__("mpi4py").MPI.COMM_WORLD) is None

@@ -96,8 +96,16 @@ def test_deformable_knee_gait_through_the_cli(tmp_path):
     r = tmp_path / "j2"
     tk("mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", r, "--set", "mesh.size_contact_mm=2.5",
        "--set", "gait.n_frames=12", "--set", "gait.max_preconditioning_cycles=2")
-    tk("simulate", "--run", r)
+    # a Newton budget too small for the first frame (16 iterations; the seating needs 8): the run stops,
+    # naming the frame, and keeps the seated state; mid-cycle resumption: tests/test_knee_gait.py
+    stop = tk("simulate", "--run", r, "--set", "solver.max_newton_iterations=9", "--set", "solver.max_cutbacks=0",
+              ok=False)
+    assert stop.returncode == 2 and "did not converge" in stop.stderr and "rerun" in stop.stderr, stop.stderr
+    assert not (r / "simulate").exists() and any((r / "simulate.partial").iterdir())
+    tk("simulate", "--run", r)  # resumes with the default budget
     s = json.loads((r / "simulate/summary.json").read_text())
+    assert s["resumed_from"] == {"cycle": 1, "frame": 1}, s["resumed_from"]
+    assert not (r / "simulate.partial").exists()
     assert s["material"] == "j2" and s["surfaces"] == ["articular", "backside"]
     for key in ("ap_micromotion_medial_um", "ap_micromotion_lateral_um", "ml_micromotion_um", "ie_rotation_deg",
                 "cumulative_backside_max_um", "cumulative_backside_mean_um"):

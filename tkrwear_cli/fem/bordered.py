@@ -15,7 +15,12 @@ by block elimination: one LU factorisation of K (MUMPS), ``1 + m`` back-solves
 
 Globalisation: backtracking on the merit ``|R|^2 + sum_i (w_i (G_i - g_i))^2`` (at most
 ``max_backtracks`` halvings; the last trial is accepted), and a cap on the scalar steps
-(``max_param_step``).
+(``max_param_step``). The first ``free_steps`` iterations take the full Newton step unless
+the merit grows by more than ``free_growth``: with stiff penalty contact the first steps
+change the active set, the full step overshoots in force and the next one comes back on
+the right active set (a primal-dual active-set iteration), whereas halving from the
+overshoot creeps (measured on the knee gait: 15 -> 10 Newton iterations per frame).
+``memory`` > 1 makes the Armijo test non-monotone (against the largest of the last merits).
 """
 
 from __future__ import annotations
@@ -57,7 +62,8 @@ class BorderedNewton:
 
     def __init__(self, u: fem.Function, R, K, params: Sequence[fem.Constant], B, G, C, D, prefix: str, *,
                  before_assembly: Callable | None = None, weights: Sequence[float] | None = None,
-                 max_param_step: float = 0.25, max_backtracks: int = 4):
+                 max_param_step: float = 0.25, max_backtracks: int = 4, free_steps: int = 0,
+                 free_growth: float = 1e6, memory: int = 1):
         self.u, self.params = u, list(params)
         self.m = len(self.params)
         self.comm = u.function_space.mesh.comm
@@ -77,6 +83,7 @@ class BorderedNewton:
         self.weights = np.ones(self.m) if weights is None else np.asarray(weights, float)
         self.max_param_step = max_param_step
         self.max_backtracks = max_backtracks
+        self.free_steps, self.free_growth, self.memory = int(free_steps), float(free_growth), max(int(memory), 1)
         self.ksp = PETSc.KSP().create(self.comm)
         self.ksp.setOptionsPrefix(prefix)
         opts = PETSc.Options()
@@ -123,6 +130,7 @@ class BorderedNewton:
         """
         tol_g = np.asarray(tol_g, float)
         rn, g = self.residuals(targets)
+        merits = [self._merit(rn, g)]
         if not (np.isfinite(rn) and np.all(np.isfinite(g))):
             return BorderedResult(False, 0, rn, tuple(g), "non-finite residual at start")
         for it in range(1, max_it + 1):
@@ -174,20 +182,23 @@ class BorderedNewton:
             for j in range(self.m):
                 self.du.axpy(dp[j], self.z[j + 1])
             # -- backtracking on the merit function
-            m0 = self._merit(rn, g)
+            ref = max(merits[-self.memory:])
+            free = it <= self.free_steps
             alpha, applied = 1.0, 0.0
             for k in range(self.max_backtracks + 1):
                 self._apply(alpha - applied, dp)
                 applied = alpha
                 rn_t, g_t = self.residuals(targets)
                 ok = np.isfinite(rn_t) and np.all(np.isfinite(g_t))
-                if ok and self._merit(rn_t, g_t) <= (1 - 1e-4 * alpha) * m0:
+                m_t = self._merit(rn_t, g_t) if ok else np.inf
+                if ok and (m_t <= (1 - 1e-4 * alpha) * ref or (free and k == 0 and m_t <= self.free_growth * ref)):
                     break
                 if k < self.max_backtracks:
                     alpha *= 0.5
             if not (np.isfinite(rn_t) and np.all(np.isfinite(g_t))):
                 return BorderedResult(False, it, rn_t, tuple(g_t), "non-finite residual")
             rn, g = rn_t, g_t
+            merits.append(m_t)
         ok = rn <= tol_r and np.all(np.abs(g) <= tol_g)
         return BorderedResult(bool(ok), max_it, rn, tuple(g), "converged" if ok else "max iterations")
 

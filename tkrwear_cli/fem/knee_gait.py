@@ -213,6 +213,7 @@ class FrameRecord:
     substeps: int
     cutbacks: int
     wall_s: float
+    predictor: str = ""  #: the Newton start taken for the frame's last sub-step (see ``KneeGaitModel.predict``)
 
     def summary(self) -> dict:
         return dict(self.__dict__)
@@ -245,6 +246,7 @@ class KneeGaitResult:
     dofs: int = 0
     k_n: float = 0.0
     seating: list = field(default_factory=list)
+    resumed_from: dict | None = None  #: {"cycle", "frame"} where a checkpointed run continued
 
     @property
     def converged(self) -> bool:
@@ -350,7 +352,7 @@ class KneeGaitModel:
         Cv = [ufl.derivative(G1, u, v), ufl.derivative(G2, u, v)]
         self.solver = BorderedNewton(u, R, K, self.c_depth, B, [G1, G2], Cv, D, prefix,
                                      before_assembly=self.qm.update, weights=[1.0, 1.0 / 20.0],
-                                     max_param_step=0.25)
+                                     max_param_step=0.25, max_backtracks=4, free_steps=4)
         # -- output samplers
         self.s_art = SurfaceSampler.create(self.V1, ft, [SurfaceTag.ARTICULAR_MEDIAL, SurfaceTag.ARTICULAR_LATERAL])
         self.s_back = SurfaceSampler.create(self.V1, ft, [SurfaceTag.BACKSIDE])
@@ -359,6 +361,11 @@ class KneeGaitModel:
         self._setup_points()
         self.kin = None  # committed kinematics
         self.depth = [0.0, 0.0]  # committed depths
+        self.u_prev = fem.Function(self.V)  # the state before the last committed step (secant predictor)
+        self.depth_prev = None
+        self._step_len = None
+        self.hint = None  # (du, d_depth) of this frame in the previous cycle (cycle predictor)
+        self.last_predictor = ""
         self._u_ref = None  # backside/periphery displacement at the start of the cycle
 
     # ------------------------------------------------------------------ measurement points
@@ -390,7 +397,14 @@ class KneeGaitModel:
     def set_target(self, kin: Kinematics):
         self.c_psi.value, self.c_phi.value, self.c_ty.value = kin.psi, kin.phi, kin.ty
 
-    def commit(self, kin: Kinematics):
+    def commit(self, kin: Kinematics, step_len: float | None = None):
+        """Accept the current state; ``step_len`` (frames) feeds the secant predictor."""
+        if step_len is None:
+            self._step_len = None
+        else:
+            self.u_prev.x.array[:] = self.u_old.x.array
+            self.depth_prev = list(self.depth)
+            self._step_len = float(step_len)
         self.u_old.x.array[:] = self.u.x.array
         self.qm.commit()
         self.kin = kin
@@ -398,6 +412,27 @@ class KneeGaitModel:
         self.c_psi0.value, self.c_phi0.value, self.c_ty0.value = kin.psi, kin.phi, kin.ty
         for c0, d in zip(self.c_depth0, self.depth):
             c0.value = d
+
+    def state_dict(self) -> dict:
+        """The committed state (this rank's arrays): what a checkpoint must hold to continue."""
+        return {"u": self.u_old.x.array.copy(), "u_prev": self.u_prev.x.array.copy(), "kin": self.kin,
+                "depth": list(self.depth), "depth_prev": self.depth_prev, "step_len": self._step_len,
+                "ramp": float(self.c_ramp.value), "material_state": self.qm.state.copy(),
+                "n_dofs_local": int(self.u.x.array.size)}
+
+    def load_state(self, d: dict) -> None:
+        """Make ``d`` (from ``state_dict``) the committed state."""
+        if d["n_dofs_local"] != self.u.x.array.size or d["material_state"].shape != self.qm.state.shape:
+            raise ValueError("checkpoint: its mesh partition does not match this model")
+        self.u.x.array[:] = d["u"]
+        self.u_prev.x.array[:] = d["u_prev"]
+        self.c_ramp.value = d["ramp"]
+        for c, v in zip(self.c_depth, d["depth"]):
+            c.value = v
+        self.qm.state = d["material_state"].copy()
+        self.qm.revert()
+        self.commit(d["kin"])
+        self.depth_prev, self._step_len = d["depth_prev"], d["step_len"]
 
     def revert(self):
         self.u.x.array[:] = self.u_old.x.array
@@ -426,14 +461,109 @@ class KneeGaitModel:
         for c, d in zip(self.c_depth, new):
             c.value = d
 
-    def solve(self, kin: Kinematics, ramp: float | None = None):
+    def match_force_depths(self, kin: Kinematics, max_it: int = 25) -> bool:
+        """Depths that meet G1 = F and G2 = 0 with u held (the border equations alone).
+
+        Newton on the two depths with D = dG/dd (surface functionals only, no cell work):
+        the penalty force at the held deformed surface then carries the new load over a
+        realistic patch, so the first full Newton step is not a point-load step. Starts from
+        the geometric predictor; a condyle without force is lowered to its first contact.
+        Returns whether the depths met the targets to 1e-3 F.
+        """
+        sol = self.solver
+        tgt = np.asarray(self._targets(kin))
+        F = max(kin.axial_force_n, 100.0)
+        for _ in range(max_it):
+            g = np.array([sol._scalar(f) for f in sol.G]) - tgt
+            if abs(g[0]) <= 1e-3 * F and abs(g[1]) <= 2e-2 * F:
+                return True
+            D = np.array([[sol._scalar(f) for f in row] for row in sol.D])
+            live = np.abs(np.diag(D)) > 1e-9 * max(np.abs(D).max(initial=0.0), 1e-300)
+            dp = np.zeros(2)
+            if live.all():
+                try:
+                    dp = np.linalg.solve(D, -g)
+                except np.linalg.LinAlgError:
+                    return False
+            else:
+                for j in range(2):
+                    dp[j] = -g[0] / D[0, j] / 2 if live[j] else 0.005
+            dp = np.clip(dp, -0.05, 0.05)
+            for c, d in zip(self.c_depth, dp):
+                c.value = float(c.value) + float(d)
+        return False
+
+    def extrapolate(self, step_len: float) -> bool:
+        """Secant predictor: u and depths continued along the last committed step.
+
+        u* = u_n + r (u_n - u_(n-1)), d* = d_n + r (d_n - d_(n-1)), r = min(step_len / last, 1).
+        Returns False (and changes nothing) when there is no last step to continue.
+        """
+        if self._step_len is None or self.depth_prev is None:
+            return False
+        r = min(step_len / self._step_len, 1.0)
+        self.u.x.array[:] = self.u_old.x.array + r * (self.u_old.x.array - self.u_prev.x.array)
+        for c, d, d0 in zip(self.c_depth, self.depth, self.depth_prev):
+            c.value = d + r * (d - d0)
+        return True
+
+    def apply_hint(self, step_len: float) -> bool:
+        """Cycle predictor: the same frame's increment of the previous cycle, ``self.hint``.
+
+        u* = u_n + r du_prev, d* = d_n + r dd_prev with r the fraction of the frame.
+        """
+        if self.hint is None:
+            return False
+        du, dd = self.hint
+        self.u.x.array[:] = self.u_old.x.array + step_len * du
+        for c, d, inc in zip(self.c_depth, self.depth, dd):
+            c.value = d + step_len * inc
+        return True
+
+    def _targets(self, kin):
+        return [kin.axial_force_n, 0.0]
+
+    def predict(self, kin: Kinematics, step_len: float | None) -> str:
+        """Start the Newton from the best of the predictors (smallest merit of the residuals).
+
+        Candidates: ``geometric`` (each condyle keeps its deepest penetration, u unchanged),
+        ``secant`` (the last step continued) and ``cycle`` (the previous cycle's increment
+        of this frame). Returns the name of the one taken.
+        """
+        cands = {}
+        for name, setter in (("cycle", self.apply_hint), ("secant", self.extrapolate)):
+            if step_len is not None and setter(step_len):
+                cands[name] = (self.u.x.array.copy(), [float(c.value) for c in self.c_depth])
+        self.u.x.array[:] = self.u_old.x.array
+        self.predict_depths(kin)
+        cands["geometric"] = (self.u.x.array.copy(), [float(c.value) for c in self.c_depth])
+        if self.match_force_depths(kin):
+            cands["force"] = (self.u.x.array.copy(), [float(c.value) for c in self.c_depth])
+        if len(cands) == 1:
+            return "geometric"
+        best, best_m = None, np.inf
+        for name, (ua, dd) in cands.items():
+            self.u.x.array[:] = ua
+            for c, d in zip(self.c_depth, dd):
+                c.value = d
+            rn, g = self.solver.residuals(self._targets(kin))
+            m = self.solver._merit(rn, g)
+            if np.isfinite(m) and m < best_m:
+                best, best_m = name, m
+        ua, dd = cands[best or "geometric"]
+        self.u.x.array[:] = ua
+        for c, d in zip(self.c_depth, dd):
+            c.value = d
+        return best or "geometric"
+
+    def solve(self, kin: Kinematics, ramp: float | None = None, step_len: float | None = None):
         self.set_target(kin)
         if ramp is not None:
             self.c_ramp.value = ramp
-        self.predict_depths(kin)
+        self.last_predictor = self.predict(kin, step_len)
         s = self.cfg.solver
         F_scale = max(kin.axial_force_n, 100.0)
-        return self.solver.solve([kin.axial_force_n, 0.0], tol_r=1e-6 * F_scale,
+        return self.solver.solve(self._targets(kin), tol_r=1e-6 * F_scale,
                                  tol_g=[1e-6 * F_scale, 2e-5 * F_scale],
                                  max_it=s.max_newton_iterations, on_singular=lambda j: 0.02)
 
@@ -451,12 +581,12 @@ class KneeGaitModel:
         while done < 1.0 - 1e-12:
             goal = min(1.0, done + frac)
             sub = start.lerp(target, goal)
-            res = self.solve(sub, ramp)
+            res = self.solve(sub, ramp, step_len=goal - done)
             n_it += res.iterations
             if res.converged:
                 if goal >= 1.0 - 1e-12 and before_commit is not None:
                     extra = before_commit()
-                self.commit(sub)
+                self.commit(sub, step_len=goal - done)
                 done, n_sub, consecutive = goal, n_sub + 1, 0
                 frac = min(1.0 - done, 2 * frac) if done < 1 else frac
                 continue
@@ -525,6 +655,54 @@ class KneeGaitModel:
 
 
 # ----------------------------------------------------------------------------------------
+# checkpoint
+# ----------------------------------------------------------------------------------------
+class GaitCheckpoint:
+    """Restart files of a gait run, one per MPI rank: ``<dir>/gait_rank<r>of<n>.pkl``.
+
+    Written after every converged frame (temp file, then rename), so a stop or a crash
+    loses at most the frame in progress. ``key`` identifies the run (mesh, physics, rank
+    count); a file with another key is ignored. Pickle: read only checkpoints this tool
+    wrote.
+    """
+
+    def __init__(self, directory, key: str):
+        self.dir, self.key = Path(directory), str(key)
+
+    def _path(self, comm) -> Path:
+        return self.dir / f"gait_rank{comm.rank}of{comm.size}.pkl"
+
+    def save(self, comm, payload: dict) -> None:
+        import pickle
+
+        self.dir.mkdir(parents=True, exist_ok=True)
+        p = self._path(comm)
+        tmp = p.with_suffix(".tmp")
+        with open(tmp, "wb") as f:
+            pickle.dump({"key": self.key, "payload": payload}, f, protocol=pickle.HIGHEST_PROTOCOL)
+        tmp.replace(p)
+
+    def load(self, comm) -> dict | None:
+        """The saved payload when every rank has one with this key, else None."""
+        import pickle
+
+        p, d = self._path(comm), None
+        if p.is_file():
+            try:
+                with open(p, "rb") as f:
+                    d = pickle.load(f)
+            except (OSError, EOFError, pickle.UnpicklingError):
+                d = None
+        ok = d is not None and d.get("key") == self.key
+        if comm.allreduce(int(ok), MPI.MIN) == 0:
+            return None
+        return d["payload"]
+
+    def clear(self, comm) -> None:
+        self._path(comm).unlink(missing_ok=True)
+
+
+# ----------------------------------------------------------------------------------------
 # driver
 # ----------------------------------------------------------------------------------------
 def gait_frames(cfg: KneeRunConfig, n_frames: int) -> list[tuple[float, Kinematics]]:
@@ -555,7 +733,7 @@ def _field_arrays(model: KneeGaitModel, per_frame: list, loads: list) -> dict:
 
 def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cycles: int | None = None,
                   progress=None, *, frames: list | None = None, seat_steps: int = 3, degree: int = 1,
-                  model: KneeGaitModel | None = None) -> KneeGaitResult:
+                  model: KneeGaitModel | None = None, checkpoint: "GaitCheckpoint | None" = None) -> KneeGaitResult:
     """Seat the insert, then run gait cycles until the cumulative micromotion settles.
 
     Parameters
@@ -570,6 +748,9 @@ def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cyc
     frames : optional explicit list of ``(percent, Kinematics)`` replacing the ISO cycle
         (load-unload tests); the seating uses the first frame's kinematics at 0 % then.
     seat_steps : pre-steps ramping the interference and the first frame's load.
+    checkpoint : a ``GaitCheckpoint``: the state after every converged frame is saved there,
+        and a run that finds a matching checkpoint continues after its last frame
+        (``result.resumed_from``); the seating is not repeated.
     """
     n_frames = n_frames or cfg.gait.n_frames
     fr = frames if frames is not None else gait_frames(cfg, n_frames)
@@ -581,6 +762,9 @@ def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cyc
     model = model or KneeGaitModel(cfg, msh_path, degree=degree)
     comm = model.comm
     res = KneeGaitResult(dofs=model.dofs, k_n=model.k_n)
+    saved = checkpoint.load(comm) if checkpoint is not None else None
+    if saved is not None:
+        return _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved)
     # -- seating: interference ramp and load ramp at the 0 % kinematics
     model.kin = Kinematics(kin0.flexion_deg, 0.0, kin0.ap_displacement_mm, kin0.ie_rotation_deg)
     model.commit(model.kin)
@@ -597,15 +781,44 @@ def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cyc
                                          f"{br.reason}")
             return res
     model.c_ramp.value = 1.0
+    model._step_len = None  # the seating ramp is no trend for the gait frames
+    return _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, None)
+
+
+def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved):
+    """The gait cycles of ``run_knee_gait`` from the seated state or from a checkpoint."""
+    comm = model.comm
     max_cycles = cycles or cfg.gait.max_preconditioning_cycles
-    prev_peak = None
-    for cyc in range(max_cycles):
-        tc = time.perf_counter()
-        model.start_cycle_reference()
-        per_frame, loads, cum, n_cyc_it = [], [], None, 0
-        recs = []
-        for i, (pct, kin) in enumerate(fr):
+    prev_peak, prev_states, start_cycle, cs = None, None, 0, None
+    if saved is not None:
+        model.load_state(saved["model"])
+        res.records, res.cycles, res.seating = saved["records"], saved["cycles"], saved["seating"]
+        prev_peak, prev_states, start_cycle, cs = (saved["prev_peak"], saved["prev_states"], saved["cycle"],
+                                                   saved["cycle_state"])
+        res.resumed_from = {"cycle": start_cycle + 1, "frame": (cs or {}).get("next_frame", 0) + 1}
+
+    def save(cyc, cycle_state):
+        if checkpoint is not None:
+            checkpoint.save(comm, {"model": model.state_dict(), "records": res.records, "cycles": res.cycles,
+                                   "seating": res.seating, "prev_peak": prev_peak, "prev_states": prev_states,
+                                   "cycle": cyc, "cycle_state": cycle_state})
+
+    save(start_cycle, cs)
+    for cyc in range(start_cycle, max_cycles):
+        if cs is None:
+            model.start_cycle_reference()
+            cs = {"per_frame": [], "loads": [], "cum": None, "iterations": 0, "recs": [], "elapsed_s": 0.0,
+                  "states": [(model.u_old.x.array.copy(), list(model.depth))], "next_frame": 0,
+                  "u_ref": model._u_ref}
+        model._u_ref = cs["u_ref"]
+        per_frame, loads, recs, states = cs["per_frame"], cs["loads"], cs["recs"], cs["states"]
+        tc = time.perf_counter() - cs["elapsed_s"]
+        for i in range(cs["next_frame"], len(fr)):
+            pct, kin = fr[i]
             t0 = time.perf_counter()
+            if prev_states is not None:
+                (u1, d1), (u0, d0) = prev_states[i + 1], prev_states[i]
+                model.hint = (u1 - u0, [a - b for a, b in zip(d1, d0)])
             kin_start, depth_start = model.kin, list(model.depth)
             ua0 = model._sample(model.s_art, model.u_old)
             ub0 = model._sample(model.s_back, model.u_old)
@@ -620,7 +833,8 @@ def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cyc
                 return out
 
             ok, nit, nsub, cuts, br, meas = model.advance(kin, before_commit=measure)
-            n_cyc_it += nit
+            model.hint = None
+            cs["iterations"] += nit
             if not ok:
                 res.error = ConvergenceError(
                     f"cycle {cyc + 1} frame {i + 1} ({pct:.1f} % of cycle, F {kin.axial_force_n:.1f} N, flexion "
@@ -643,18 +857,23 @@ def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cyc
                 ap_micromotion_lateral_um=stats["ap_lateral_um"], ml_micromotion_um=stats["ml_um"],
                 ie_micromotion_deg=stats["ie_deg"],
                 max_plastic_strain=comm.allreduce(model.qm.max_equivalent_plastic_strain(), MPI.MAX),
-                newton_iterations=nit, substeps=nsub, cutbacks=cuts, wall_s=time.perf_counter() - t0)
+                newton_iterations=nit, substeps=nsub, cutbacks=cuts, wall_s=time.perf_counter() - t0,
+                predictor=model.last_predictor)
             recs.append(rec)
             res.records.append(rec)
+            states.append((model.u_old.x.array.copy(), list(model.depth)))
             if comm.rank == 0:
                 ff.pop("_stats")
                 per_frame.append(ff)
                 loads.append(kin.axial_force_n)
                 b = ff["backside"]
                 inc = np.linalg.norm(b["slip_mm"], axis=1) * (b["pressure_mpa"] > 0)
-                cum = inc if cum is None else cum + inc
+                cs["cum"] = inc if cs["cum"] is None else cs["cum"] + inc
+            cs["next_frame"], cs["elapsed_s"] = i + 1, time.perf_counter() - tc
+            save(cyc, cs)
             if progress:
                 progress(rec)
+        cum, n_cyc_it = cs["cum"], cs["iterations"]
         peak, mean = (comm.bcast((float(cum.max()), float(cum.mean())) if comm.rank == 0 else None, root=0))
         change = None if prev_peak is None else abs(peak - prev_peak) / max(prev_peak, 1e-300)
         apm = np.array([r.ap_micromotion_medial_um for r in recs])
@@ -670,10 +889,11 @@ def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cyc
         if comm.rank == 0:
             res.fields = _field_arrays(model, per_frame, loads)
             res.cumulative_micromotion_mm = cum
-        prev_peak = peak
+        prev_peak, prev_states, cs = peak, states, None
         if cycles is None and change is not None and change < cfg.gait.micromotion_tolerance:
             res.preconditioning_converged = True
             break
+        save(cyc + 1, None)
     return res
 
 

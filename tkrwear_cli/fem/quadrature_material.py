@@ -16,7 +16,12 @@ from dolfinx import fem
 
 from tkrwear_cli.fem.mandel import strain_mandel
 
-QUADRATURE_DEGREE = 2  #: exact for P2 displacement (P1 strain) squared
+QUADRATURE_DEGREE = 2  #: default: exact for P2 displacement (P1 strain) squared
+
+
+def quadrature_degree_for(degree: int) -> int:
+    """Quadrature degree that integrates strain x strain exactly for Lagrange ``degree``: 2 (degree - 1), at least 1."""
+    return max(2 * (int(degree) - 1), 1)
 
 
 class QuadratureMaterial:
@@ -27,14 +32,18 @@ class QuadratureMaterial:
     material : object with ``n_state``, ``initial_state(n)``, ``constitutive_update`` and
         ``elastic_tangent()`` (see ``tkrwear_cli.materials``).
     u : the displacement Function (mm) whose strain drives the update.
+    quadrature_degree : default ``quadrature_degree_for`` the degree of ``u`` (1 point per
+        tetrahedron for P1, whose strain is constant per cell; 4 for P2).
     """
 
-    def __init__(self, material, u: fem.Function):
+    def __init__(self, material, u: fem.Function, quadrature_degree: int | None = None):
         self.material = material
+        qd = quadrature_degree or quadrature_degree_for(u.function_space.element.basix_element.degree)
+        self.quadrature_degree = qd
         msh = u.function_space.mesh
         cell = msh.basix_cell()
-        self._qe6 = basix.ufl.quadrature_element(cell, value_shape=(6,), scheme="default", degree=QUADRATURE_DEGREE)
-        qe36 = basix.ufl.quadrature_element(cell, value_shape=(36,), scheme="default", degree=QUADRATURE_DEGREE)
+        self._qe6 = basix.ufl.quadrature_element(cell, value_shape=(6,), scheme="default", degree=qd)
+        qe36 = basix.ufl.quadrature_element(cell, value_shape=(36,), scheme="default", degree=qd)
         self.Q6 = fem.functionspace(msh, self._qe6)
         self.Q36 = fem.functionspace(msh, qe36)
         self.sigma_q = fem.Function(self.Q6, name="stress_mpa")
@@ -56,7 +65,7 @@ class QuadratureMaterial:
         """Cell measure with the quadrature that the quadrature spaces use."""
         return ufl.Measure(
             "dx", domain=self.msh,
-            metadata={"quadrature_degree": QUADRATURE_DEGREE, "quadrature_scheme": "default"},
+            metadata={"quadrature_degree": self.quadrature_degree, "quadrature_scheme": "default"},
         )
 
     def strain(self) -> np.ndarray:

@@ -171,8 +171,11 @@ class J2Plasticity:
         s_tr = 2.0 * G * deviator(eps - eps_p_old)
         norm_s = np.linalg.norm(s_tr, axis=1)
         q_tr = SQRT3_2 * norm_s
-        f_tr = q_tr - self.hardening.yield_stress(p_old)
-        plastic = f_tr > 0.0
+        sy_old = self.hardening.yield_stress(p_old)
+        f_tr = q_tr - sy_old
+        # a point left on the yield surface by the last return has f_tr ~ +-1e-16 sy at zero
+        # increment: it is elastic until it is loaded beyond round-off (first-iteration tangent)
+        plastic = f_tr > 1e-12 * sy_old
 
         n_pts = eps.shape[0]
         dp = np.zeros(n_pts)

@@ -14,8 +14,12 @@ import numpy as np
 
 
 
-def knee_fields(cfg, msh_path: Path, progress=None):
-    """Contact fields of one gait cycle on ``msh_path`` for the configured material."""
+def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None):
+    """Contact fields of one gait cycle on ``msh_path`` for the configured material.
+
+    ``checkpoint``: a ``GaitCheckpoint`` for the FE gait (resume after a stop); ignored by
+    the rigid-body fast path, whose frames are independent.
+    """
     if cfg.material.is_rigid:
         from tkrwear_cli.contact.knee_rigid import simulate_knee_rigid
 
@@ -33,7 +37,7 @@ def knee_fields(cfg, msh_path: Path, progress=None):
                      f"Newton {rec.newton_iterations:2d}  {rec.wall_s:5.1f} s")
 
     t0 = time.perf_counter()
-    res = run_knee_gait(cfg, msh_path, progress=report)
+    res = run_knee_gait(cfg, msh_path, progress=report, checkpoint=checkpoint)
     if res.error is not None:
         raise res.error
     last = res.cycles[-1]
@@ -56,7 +60,7 @@ def knee_fields(cfg, msh_path: Path, progress=None):
         "element": "P1 tetrahedra", "tray_finish": cfg.contact.tray_finish,
         "backside_friction": cfg.contact.backside_friction, "cycles_run": len(res.cycles),
         "preconditioning_converged": bool(res.preconditioning_converged),
-        "cycle_summaries": [c.__dict__ for c in res.cycles],
+        "cycle_summaries": [c.__dict__ for c in res.cycles], "resumed_from": res.resumed_from,
         "ap_micromotion_medial_um": last.ap_range_medial_um, "ap_micromotion_lateral_um": last.ap_range_lateral_um,
         "ap_max_medial_um": last.ap_max_medial_um, "ap_max_lateral_um": last.ap_max_lateral_um,
         "ml_micromotion_um": last.ml_range_um, "ie_rotation_deg": last.ie_range_deg,

@@ -9,6 +9,7 @@ writes the files.
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from pathlib import Path
 
@@ -16,7 +17,7 @@ import numpy as np
 
 from tkrwear_cli.config.load import apply_overrides, config_to_dict, validate
 from tkrwear_cli.config.schema import MESH_SECTIONS, RunConfig
-from tkrwear_cli.errors import TkrwearError
+from tkrwear_cli.errors import ConvergenceError, TkrwearError
 from tkrwear_cli.io.atomic import write_json
 from tkrwear_cli.stages.common import (
     SUMMARY, building, input_records, publish, read_manifest, stage_tmp, write_manifest,
@@ -191,10 +192,18 @@ def _run_knee_stage(run_dir: Path, man: dict, cfg, overrides: list[str], progres
     """Knee: one gait cycle of contact fields per surface, summary, plots, manifest."""
     from tkrwear_cli.stages.knee import knee_fields
 
+    ck = None if cfg.material.is_rigid else _gait_checkpoint(run_dir, man, cfg)
     with building(run_dir, "simulate") as tmp:
         t0 = time.perf_counter()
         progress(f"simulate: knee '{cfg.name}', {cfg.material.name}, {cfg.gait.n_frames} frames of {cfg.gait.waveform}")
-        fields, frames, meta = knee_fields(cfg, run_dir / "mesh" / MESH_FILE, progress=progress)
+        try:
+            fields, frames, meta = knee_fields(cfg, run_dir / "mesh" / MESH_FILE, progress=progress, checkpoint=ck)
+        except ConvergenceError as e:
+            raise ConvergenceError(f"{e}; the converged frames are kept in {ck.dir}: rerun `tkrwear simulate --run "
+                                   f"{run_dir}` (solver settings may change) to continue from there") from None
+        if meta.get("resumed_from"):
+            progress(f"simulate: resumed from the checkpoint at cycle {meta['resumed_from']['cycle']} frame "
+                     f"{meta['resumed_from']['frame']}")
         for surface, f in fields.items():
             _write_fields(tmp, surface, {k: v for k, v in f.items() if not isinstance(v, str)}, None, meta)
         summary = {"status": "complete", "material": cfg.material.name, "contact_model": meta.get("contact_model"),
@@ -208,5 +217,29 @@ def _run_knee_stage(run_dir: Path, man: dict, cfg, overrides: list[str], progres
         write_json(tmp / SUMMARY, summary)
         write_manifest(tmp, "simulate", input_records(run_dir, man, [MESH_FILE, CONFIG_FILE]),
                        {**config_to_dict(cfg), "overrides": overrides}, run_dir, final_dir=run_dir / "simulate")
+    if ck is not None:
+        shutil.rmtree(ck.dir, ignore_errors=True)
     progress(f"simulate: {len(frames)} frames in {summary['wall_s']:.1f} s -> {run_dir / 'simulate'}")
     return summary
+
+
+#: config fields a rerun may change and still continue from a checkpoint
+RESUMABLE_CHANGES = {"solver": ("max_newton_iterations", "max_cutbacks")}
+
+
+def _gait_checkpoint(run_dir: Path, man: dict, cfg):
+    """The FE gait's checkpoint in ``DIR/simulate.partial``, keyed by mesh, physics and ranks."""
+    import hashlib
+    import json
+
+    from mpi4py import MPI
+
+    from tkrwear_cli.fem.knee_gait import GaitCheckpoint
+
+    snap = config_to_dict(cfg)
+    for sec, keys in RESUMABLE_CHANGES.items():
+        for k in keys:
+            snap.get(sec, {}).pop(k, None)
+    mesh_sha = next((r["sha256"] for r in man.get("outputs", []) if r["path"].endswith(MESH_FILE)), "")
+    blob = json.dumps({"mesh": mesh_sha, "config": snap, "ranks": MPI.COMM_WORLD.size}, sort_keys=True)
+    return GaitCheckpoint(run_dir / "simulate.partial", hashlib.sha256(blob.encode()).hexdigest())
