@@ -176,3 +176,21 @@ def test_rerun_resumes_from_checkpoint(mesh, tmp_path):
     # another key (other mesh or physics) is not resumed from
     other = GaitCheckpoint(tmp_path / "ck", key="other")
     assert other.load(__import__("mpi4py").MPI.COMM_WORLD) is None
+
+
+def test_viscoelastic_insert_creeps_under_a_held_load(mesh):
+    """material.name = viscoelastic through the gait solver: at a held 2000 N the femur sinks frame by frame
+    (Prony relaxation over dt = cycle_time / n_frames per frame) at a falling rate. The linear elastic insert
+    sinks too, by a tenth as much: the friction law acts on the slip increment of each frame, so the shear
+    that friction held in the last frame is released and rebuilt (docs/knee_gait.md, limitations)."""
+    held = [(k, Kinematics(0.0, 2000.0, 0.0, 0.0)) for k in range(1, 5)]
+    depth = {}
+    for mat in ("viscoelastic", "linear_elastic"):
+        res = run_knee_gait(_cfg(material=mat), mesh, frames=held, cycles=1)
+        assert res.error is None, res.error
+        depth[mat] = np.array([r.depth_medial_mm for r in res.records])
+        for r in res.records:
+            assert abs(r.force_residual_n) <= 1e-5 * 2000.0
+    ve, le = np.diff(depth["viscoelastic"]), np.diff(depth["linear_elastic"])
+    assert np.all(ve > 5 * np.abs(le)) and np.all(ve > 5e-4 * depth["viscoelastic"][0]), depth
+    assert np.all(np.diff(ve) < 0), ve  # the creep rate falls

@@ -89,6 +89,9 @@ class DovetailLock(_Strict):
     pin_diameter_mm: float = Field(6.0, gt=0.0, le=20.0)
     pin_depth_mm: float = Field(5.0, gt=0.0, le=20.0)
     pin_y_mm: float = Field(0.0, ge=-30.0, le=30.0)
+    #: radial clearance between the tray's pin and the insert's pin hole (the hole keeps
+    #: pin_diameter_mm; the rigid pin is smaller by this much); 0 = size-on-size
+    pin_clearance_mm: float = Field(0.0, ge=0.0, le=0.5)
 
 
 class PfcRimLock(_Strict):

@@ -25,6 +25,7 @@ overshoot creeps (measured on the knee gait: 15 -> 10 Newton iterations per fram
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -92,7 +93,9 @@ class BorderedNewton:
             opts[f"{prefix}{k}"] = v
         self.ksp.setOperators(self.A)
         self.ksp.setFromOptions()
-        self.last_timing = {}
+        #: cumulative wall time (s) by phase: residual (material update + vector assembly),
+        #: tangent (matrix and border assembly), factor_solve (LU and back-solves)
+        self.timing = {"residual": 0.0, "tangent": 0.0, "factor_solve": 0.0}
 
     # ------------------------------------------------------------------ assembly helpers
     def _vec(self, vec, form):
@@ -106,9 +109,11 @@ class BorderedNewton:
 
     def residuals(self, targets) -> tuple[float, np.ndarray]:
         """(|R|, G - g) at the current (u, p); runs ``before_assembly`` first."""
+        t0 = time.perf_counter()
         self.hook()
         self._vec(self.b, self.R)
         g = np.array([self._scalar(f) for f in self.G]) - np.asarray(targets, float)
+        self.timing["residual"] += time.perf_counter() - t0
         return self.b.norm(), g
 
     def _merit(self, rn, g):
@@ -137,6 +142,7 @@ class BorderedNewton:
             if rn <= tol_r and np.all(np.abs(g) <= tol_g):
                 return BorderedResult(True, it - 1, rn, tuple(g), "converged")
             # -- tangent blocks
+            t0 = time.perf_counter()
             self.A.zeroEntries()
             fpetsc.assemble_matrix(self.A, self.K)
             self.A.assemble()
@@ -146,6 +152,8 @@ class BorderedNewton:
                 self._vec(v, f)
             D = np.array([[0.0 if f is None else self._scalar(f) for f in row] for row in self.D])
             # -- one factorisation, 1 + m back-solves
+            t1 = time.perf_counter()
+            self.timing["tangent"] += t1 - t0
             self.ksp.setOperators(self.A)
             self.b.scale(-1.0)
             self.ksp.solve(self.b, self.z[0])
@@ -155,6 +163,7 @@ class BorderedNewton:
             for j in range(self.m):
                 self.vB[j].scale(-1.0)
                 self.ksp.solve(self.vB[j], self.z[j + 1])
+            self.timing["factor_solve"] += time.perf_counter() - t1
             # -- Schur complement S = D + C Z, rhs = -(G - g) - C z0
             S = D.copy()
             rhs = -g.copy()

@@ -233,6 +233,8 @@ class CycleSummary:
     ie_range_deg: float
     newton_iterations: int
     wall_s: float
+    #: wall time of the cycle by solver phase (s): residual, tangent, factor_solve (see BorderedNewton.timing)
+    time_split_s: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -285,7 +287,9 @@ class KneeGaitModel:
         self.u = fem.Function(self.V, name="displacement_mm")
         self.u_old = fem.Function(self.V)
         self.qm = QuadratureMaterial(self.material, self.u)
-        self.qm.dt_s = cfg.gait.cycle_time_s / cfg.gait.n_frames
+        #: time of one frame (s): the viscoelastic update integrates over step_len x this
+        self.frame_dt_s = cfg.gait.cycle_time_s / cfg.gait.n_frames
+        self.qm.dt_s = self.frame_dt_s
         self.dofs = self.V.dofmap.index_map.size_global * 3
         h_c = cfg.mesh.size_contact_mm
         self.k_n = cfg.contact.penalty_factor * E / h_c
@@ -558,6 +562,7 @@ class KneeGaitModel:
 
     def solve(self, kin: Kinematics, ramp: float | None = None, step_len: float | None = None):
         self.set_target(kin)
+        self.qm.dt_s = self.frame_dt_s * (1.0 if step_len is None else step_len)
         if ramp is not None:
             self.c_ramp.value = ramp
         self.last_predictor = self.predict(kin, step_len)
@@ -760,6 +765,7 @@ def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cyc
     else:  # seat at neutral kinematics with 10 % of the first frame's load
         kin0 = Kinematics(0.0, fr[0][1].axial_force_n * 0.1, 0.0, 0.0)
     model = model or KneeGaitModel(cfg, msh_path, degree=degree)
+    model.frame_dt_s = cfg.gait.cycle_time_s / n_frames
     comm = model.comm
     res = KneeGaitResult(dofs=model.dofs, k_n=model.k_n)
     saved = checkpoint.load(comm) if checkpoint is not None else None
@@ -796,6 +802,8 @@ def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved):
         prev_peak, prev_states, start_cycle, cs = (saved["prev_peak"], saved["prev_states"], saved["cycle"],
                                                    saved["cycle_state"])
         res.resumed_from = {"cycle": start_cycle + 1, "frame": (cs or {}).get("next_frame", 0) + 1}
+        if cs is not None:  # this process's solver timers start at zero
+            cs["timing0"] = {k: 0.0 for k in model.solver.timing}
 
     def save(cyc, cycle_state):
         if checkpoint is not None:
@@ -809,7 +817,7 @@ def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved):
             model.start_cycle_reference()
             cs = {"per_frame": [], "loads": [], "cum": None, "iterations": 0, "recs": [], "elapsed_s": 0.0,
                   "states": [(model.u_old.x.array.copy(), list(model.depth))], "next_frame": 0,
-                  "u_ref": model._u_ref}
+                  "u_ref": model._u_ref, "timing0": dict(model.solver.timing)}
         model._u_ref = cs["u_ref"]
         per_frame, loads, recs, states = cs["per_frame"], cs["loads"], cs["recs"], cs["states"]
         tc = time.perf_counter() - cs["elapsed_s"]
@@ -885,7 +893,8 @@ def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved):
             ap_range_medial_um=float(np.ptp(np.append(apm, 0))), ap_range_lateral_um=float(np.ptp(np.append(apl, 0))),
             ap_max_medial_um=float(np.abs(apm).max()), ap_max_lateral_um=float(np.abs(apl).max()),
             ml_range_um=float(np.ptp(np.append(ml, 0))), ie_range_deg=float(np.ptp(np.append(ie, 0))),
-            newton_iterations=n_cyc_it, wall_s=time.perf_counter() - tc))
+            newton_iterations=n_cyc_it, wall_s=time.perf_counter() - tc,
+            time_split_s={k: v - cs.get("timing0", {}).get(k, 0.0) for k, v in model.solver.timing.items()}))
         if comm.rank == 0:
             res.fields = _field_arrays(model, per_frame, loads)
             res.cumulative_micromotion_mm = cum

@@ -338,7 +338,8 @@ def tray(design: KneeDesign) -> list:
             top = Plane(point=(0.0, 0.0, h), normal=(0.0, 0.0, 1.0))
             wall = Plane(point=tuple(p0), normal=tuple(n))
             out.append(Intersection(parts=(top, wall), acts_on=tag, name=f"tray_rail_{side}"))
-        pin = VerticalCylinder(centre_xy=(0.0, lock.pin_y_mm), radius_mm=lock.pin_diameter_mm / 2)
+        pin = VerticalCylinder(centre_xy=(0.0, lock.pin_y_mm),
+                               radius_mm=lock.pin_diameter_mm / 2 - lock.pin_clearance_mm)
         cap = Plane(point=(0.0, 0.0, lock.pin_depth_mm), normal=(0.0, 0.0, 1.0))
         out.append(Intersection(parts=(pin, cap), acts_on=SurfaceTag.LOCK_PIN, name="tray_pin"))
     else:
