@@ -194,3 +194,26 @@ def test_viscoelastic_insert_creeps_under_a_held_load(mesh):
     ve, le = np.diff(depth["viscoelastic"]), np.diff(depth["linear_elastic"])
     assert np.all(ve > 5 * np.abs(le)) and np.all(ve > 5e-4 * depth["viscoelastic"][0]), depth
     assert np.all(np.diff(ve) < 0), ve  # the creep rate falls
+
+
+def test_warm_start_on_a_worn_insert(mesh, run_cocr, tmp_path):
+    """A worn insert (same topology, articular nodes moved 10 um down) continues from the unworn run's final
+    state: no seating, fewer Newton iterations, and the same cycle as a cold run's second cycle."""
+    from tkrwear_cli.wear.geometry_update import read_tagged_msh, write_worn_msh
+
+    base = read_tagged_msh(mesh)
+    P = base.points.copy()
+    P[P[:, 2] > 6.0, 2] -= 0.01
+    worn = write_worn_msh(mesh, P, tmp_path / "worn.msh")
+    warm = run_knee_gait(_cfg(), worn, frames=FRAMES, cycles=1, warm_start=run_cocr.final_state)
+    cold = run_knee_gait(_cfg(), worn, frames=FRAMES, cycles=2)
+    assert warm.error is None and cold.error is None
+    assert warm.warm_started and warm.seating == [] and cold.seating
+    it_warm = sum(r.newton_iterations for r in warm.records)
+    it_cold = sum(r.newton_iterations for r in cold.records if r.cycle == 1)
+    assert it_warm < 0.8 * it_cold, (it_warm, it_cold)
+    a, b = warm.cycles[-1], cold.cycles[-1]
+    assert a.ap_max_medial_um == pytest.approx(b.ap_max_medial_um, rel=0.02)
+    assert a.mean_cumulative_um == pytest.approx(b.mean_cumulative_um, rel=0.02)
+    for r, (_, kin) in zip(warm.records, FRAMES):
+        assert abs(r.force_residual_n) <= 1e-5 * kin.axial_force_n

@@ -249,6 +249,10 @@ class KneeGaitResult:
     k_n: float = 0.0
     seating: list = field(default_factory=list)
     resumed_from: dict | None = None  #: {"cycle", "frame"} where a checkpointed run continued
+    warm_started: bool = False  #: started from another run's ``final_state`` (no seating)
+    #: the committed state after the last cycle, the last cycle's frame states and peak: pass it as
+    #: ``warm_start`` to continue on a mesh of the same topology (a worn insert)
+    final_state: dict | None = None
 
     @property
     def converged(self) -> bool:
@@ -738,7 +742,8 @@ def _field_arrays(model: KneeGaitModel, per_frame: list, loads: list) -> dict:
 
 def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cycles: int | None = None,
                   progress=None, *, frames: list | None = None, seat_steps: int = 3, degree: int = 1,
-                  model: KneeGaitModel | None = None, checkpoint: "GaitCheckpoint | None" = None) -> KneeGaitResult:
+                  model: KneeGaitModel | None = None, checkpoint: "GaitCheckpoint | None" = None,
+                  warm_start: dict | None = None) -> KneeGaitResult:
     """Seat the insert, then run gait cycles until the cumulative micromotion settles.
 
     Parameters
@@ -756,6 +761,11 @@ def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cyc
     checkpoint : a ``GaitCheckpoint``: the state after every converged frame is saved there,
         and a run that finds a matching checkpoint continues after its last frame
         (``result.resumed_from``); the seating is not repeated.
+    warm_start : another run's ``result.final_state`` on a mesh of the same topology (the same
+        insert after a geometry update): no seating; displacement, material history and
+        depths are carried over, the first cycle's frames are predicted from the last cycle's
+        increments, and preconditioning stops as soon as the peak cumulative micromotion is
+        within the tolerance of the last cycle before the update.
     """
     n_frames = n_frames or cfg.gait.n_frames
     fr = frames if frames is not None else gait_frames(cfg, n_frames)
@@ -769,6 +779,10 @@ def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cyc
     comm = model.comm
     res = KneeGaitResult(dofs=model.dofs, k_n=model.k_n)
     saved = checkpoint.load(comm) if checkpoint is not None else None
+    if saved is None and warm_start is not None:
+        saved = {"model": warm_start["model"], "records": [], "cycles": [], "seating": [], "cycle": 0,
+                 "cycle_state": None, "prev_peak": warm_start["prev_peak"], "prev_states": warm_start["prev_states"]}
+        res.warm_started = True
     if saved is not None:
         return _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved)
     # -- seating: interference ramp and load ramp at the 0 % kinematics
@@ -801,7 +815,8 @@ def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved):
         res.records, res.cycles, res.seating = saved["records"], saved["cycles"], saved["seating"]
         prev_peak, prev_states, start_cycle, cs = (saved["prev_peak"], saved["prev_states"], saved["cycle"],
                                                    saved["cycle_state"])
-        res.resumed_from = {"cycle": start_cycle + 1, "frame": (cs or {}).get("next_frame", 0) + 1}
+        if not res.warm_started:
+            res.resumed_from = {"cycle": start_cycle + 1, "frame": (cs or {}).get("next_frame", 0) + 1}
         if cs is not None:  # this process's solver timers start at zero
             cs["timing0"] = {k: 0.0 for k in model.solver.timing}
 
@@ -903,6 +918,7 @@ def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved):
             res.preconditioning_converged = True
             break
         save(cyc + 1, None)
+    res.final_state = {"model": model.state_dict(), "prev_peak": prev_peak, "prev_states": prev_states}
     return res
 
 

@@ -70,14 +70,22 @@ def run_identify_k(run_dir: Path, measured_csv: Path, implant: str = "all", over
     t0 = time.perf_counter()
     rows = []
     meta = {}
+    unworn = {}  # the first interval's fields and gait state: the same unworn insert for every implant
     with building(run_dir, "identify-k") as tmp:
         for imp, by_surface in targets.items():
             points = base.points.copy()
             msh = run_dir / "mesh" / MESH_FILE
             k_last = {}
+            chain = {}  # each implant's worn inserts continue from the last interval's gait state
             intervals = sorted({(a, b) for r in by_surface.values() for a, b, _ in r})
             for j, (a, b) in enumerate(intervals):
-                fields, _, meta = knee_fields(cfg, msh)
+                if j == 0 and unworn:
+                    fields, meta = unworn["fields"], unworn["meta"]
+                    chain["state"] = unworn["state"]
+                else:
+                    fields, _, meta = knee_fields(cfg, msh, chain=chain)
+                    if j == 0:
+                        unworn.update(fields=fields, meta=meta, state=chain.get("state"))
                 normals = surface_normals(points, tri_all, base.tets)[surf_nodes]
                 depth_total = np.zeros(len(points))
                 for surface, f in fields.items():

@@ -14,11 +14,14 @@ import numpy as np
 
 
 
-def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None):
+def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict | None = None):
     """Contact fields of one gait cycle on ``msh_path`` for the configured material.
 
     ``checkpoint``: a ``GaitCheckpoint`` for the FE gait (resume after a stop); ignored by
     the rigid-body fast path, whose frames are independent.
+    ``chain``: a dict carried from call to call on meshes of the same topology (the worn
+    insert after each geometry update): the FE gait starts from ``chain["state"]`` when it
+    is there (``run_knee_gait(warm_start=...)``) and leaves its final state in it.
     """
     if cfg.material.is_rigid:
         from tkrwear_cli.contact.knee_rigid import simulate_knee_rigid
@@ -37,9 +40,12 @@ def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None):
                      f"Newton {rec.newton_iterations:2d}  {rec.wall_s:5.1f} s")
 
     t0 = time.perf_counter()
-    res = run_knee_gait(cfg, msh_path, progress=report, checkpoint=checkpoint)
+    res = run_knee_gait(cfg, msh_path, progress=report, checkpoint=checkpoint,
+                        warm_start=None if chain is None else chain.get("state"))
     if res.error is not None:
         raise res.error
+    if chain is not None:
+        chain["state"] = res.final_state
     last = res.cycles[-1]
     rows = []
     f_art = res.fields["articular"]
@@ -61,6 +67,7 @@ def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None):
         "backside_friction": cfg.contact.backside_friction, "cycles_run": len(res.cycles),
         "preconditioning_converged": bool(res.preconditioning_converged),
         "cycle_summaries": [c.__dict__ for c in res.cycles], "resumed_from": res.resumed_from,
+        "warm_started": res.warm_started,
         "ap_micromotion_medial_um": last.ap_range_medial_um, "ap_micromotion_lateral_um": last.ap_range_lateral_um,
         "ap_max_medial_um": last.ap_max_medial_um, "ap_max_lateral_um": last.ap_max_lateral_um,
         "ml_micromotion_um": last.ml_range_um, "ie_rotation_deg": last.ie_range_deg,

@@ -116,8 +116,10 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
             if len(conditions) > 1:
                 progress(f"predict: condition '{cond}'")
 
-            def simulate(msh, cfg_c=cfg_c):
-                fields, frames, meta = knee_fields(cfg_c, msh)
+            chain = {}  # the FE gait continues from the last geometry's state (same topology)
+
+            def simulate(msh, cfg_c=cfg_c, chain=chain):
+                fields, frames, meta = knee_fields(cfg_c, msh, chain=chain)
                 frame_rows["meta"] = meta
                 return fields
 
