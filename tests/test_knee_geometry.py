@@ -76,6 +76,8 @@ BAD = [
     ({"insert": {"coronal_conformity_ratio": 1.6}}, "insert.coronal_conformity_ratio"),
     ({"insert": {"thickness_mm": 10.0}}, "insert.thickness_mm"),
     ({"lock": {"kind": "snap"}}, "lock"),
+    ({"lock": {"kind": "dovetail", "interference_mm": 0.1, "rail_clearance_mm": 0.1}}, "lock.rail_clearance_mm"),
+    ({"lock": {"kind": "dovetail", "pin_clearance_mm": 0.5, "pin_diameter_mm": 1.0}}, "lock.pin_clearance_mm"),
 ]
 
 
@@ -344,6 +346,25 @@ def test_dovetail_rail_and_pin_brute_force():
     pin = [p for p in tray(d) if p.acts_on == SurfaceTag.LOCK_PIN][0]
     g, n = pin.gap_np(np.array([[5.0, 0.0, 2.0], [0.0, 3.5, 1.0]]))
     assert g == pytest.approx([2.0, 0.5])
+
+
+def test_lock_clearances_open_the_gap_by_their_size():
+    """pin_clearance_mm shrinks the rigid pin, rail_clearance_mm moves the rail walls away: at an insert point
+    on the size-on-size face the gap is the clearance (exact for planes and cylinders)."""
+    tight = KneeDesign(lock={"kind": "dovetail"})
+    loose = KneeDesign(lock={"kind": "dovetail", "pin_clearance_mm": 0.15, "rail_clearance_mm": 0.08})
+    by_tag = lambda d, tag: [p for p in tray(d) if p.acts_on == tag][0]  # noqa: E731
+    X_pin = np.array([[3.0, 0.0, 2.0], [0.0, -3.0, 4.0]])  # on the 6 mm pin hole, below the 5 mm cap
+    g0, _ = by_tag(tight, SurfaceTag.LOCK_PIN).gap_np(X_pin)
+    g1, _ = by_tag(loose, SurfaceTag.LOCK_PIN).gap_np(X_pin)
+    assert np.allclose(g0, 0.0, atol=1e-12) and np.allclose(g1, 0.15, atol=1e-12)
+    lock, W = tight.lock, tight.insert.insert_ml_width_mm
+    e = lock.rail_height_mm * math.tan(math.radians(lock.undercut_deg))
+    x_face = W / 2 - lock.rail_width_mm + e  # the insert's dovetail face at z = 0, medial side
+    X_rail = np.array([[x_face - 0.01 * e, 5.0, 0.01 * lock.rail_height_mm]])
+    r0 = by_tag(tight, SurfaceTag.LOCK_DOVETAIL_MEDIAL).gap_np(X_rail)[0]
+    r1 = by_tag(loose, SurfaceTag.LOCK_DOVETAIL_MEDIAL).gap_np(X_rail)[0]
+    assert r0 == pytest.approx(0.0, abs=1e-9) and r1 == pytest.approx(0.08, abs=1e-9)
 
 
 def test_ufl_gap_equals_numpy_gap():

@@ -92,6 +92,9 @@ class DovetailLock(_Strict):
     #: radial clearance between the tray's pin and the insert's pin hole (the hole keeps
     #: pin_diameter_mm; the rigid pin is smaller by this much); 0 = size-on-size
     pin_clearance_mm: float = Field(0.0, ge=0.0, le=0.5)
+    #: ML clearance between each tray rail's undercut wall and the insert's dovetail face
+    #: (the rigid wall is moved away from the insert by this much); exclusive with interference_mm
+    rail_clearance_mm: float = Field(0.0, ge=0.0, le=0.5)
 
 
 class PfcRimLock(_Strict):
@@ -291,6 +294,16 @@ class KneeDesign(_Strict):
                 raise ValueError(
                     f"lock.undercut_deg: undercut {e:.3g} mm (rail_height_mm x tan), expected < rail_width_mm "
                     f"= {lock.rail_width_mm} mm"
+                )
+            if lock.interference_mm > 0 and lock.rail_clearance_mm > 0:
+                raise ValueError(
+                    f"lock.rail_clearance_mm: {lock.rail_clearance_mm} mm with interference_mm "
+                    f"{lock.interference_mm} mm, expected one of them to be 0 (a fit is either press or clearance)"
+                )
+            if lock.pin_clearance_mm >= lock.pin_diameter_mm / 2:
+                raise ValueError(
+                    f"lock.pin_clearance_mm: {lock.pin_clearance_mm} mm, expected < the pin radius "
+                    f"{lock.pin_diameter_mm / 2} mm"
                 )
             if lock.interference_mm >= min(lock.rail_width_mm - e, lock.rail_height_mm):
                 raise ValueError(

@@ -112,37 +112,40 @@ class Kinematics:
 
 
 class PosedCondyle:
-    """A condyle at 0 deg / zero offset placed by (psi, phi, ty, depth) (UFL or NumPy)."""
+    """A condyle at 0 deg / zero offset placed by (psi, phi, ty, depth, tx) (UFL or NumPy).
+
+    ``tx`` is the femur's ML translation (mm, + medial), common to both condyles.
+    """
 
     def __init__(self, base):
         self.base = base
         self.name, self.acts_on = base.name, base.acts_on
         self.A = np.array([0.0, float(base.axis_yz[0]), float(base.axis_yz[1])])
 
-    def to_femur_ufl(self, X, psi, phi, ty, depth):
+    def to_femur_ufl(self, X, psi, phi, ty, depth, tx=0.0):
         A = ufl.as_vector(self.A.tolist())
-        t = ufl.as_vector([0.0, ty, -depth])
+        t = ufl.as_vector([tx, ty, -depth])
         return ufl.transpose(_rx_ufl(phi)) * (ufl.transpose(_rz_ufl(psi)) * X - A - t) + A
 
-    def to_world_ufl(self, xi, psi, phi, ty, depth):
+    def to_world_ufl(self, xi, psi, phi, ty, depth, tx=0.0):
         A = ufl.as_vector(self.A.tolist())
-        t = ufl.as_vector([0.0, ty, -depth])
+        t = ufl.as_vector([tx, ty, -depth])
         return _rz_ufl(psi) * (_rx_ufl(phi) * (xi - A) + A + t)
 
-    def gap_ufl(self, X, psi, phi, ty, depth):
-        g, n0 = self.base.gap_ufl(self.to_femur_ufl(X, psi, phi, ty, depth))
+    def gap_ufl(self, X, psi, phi, ty, depth, tx=0.0):
+        g, n0 = self.base.gap_ufl(self.to_femur_ufl(X, psi, phi, ty, depth, tx))
         return g, _rz_ufl(psi) * (_rx_ufl(phi) * n0)
 
-    def to_femur_np(self, X, psi, phi, ty, depth):
-        t = np.array([0.0, ty, -depth])
+    def to_femur_np(self, X, psi, phi, ty, depth, tx=0.0):
+        t = np.array([tx, ty, -depth])
         return ((X @ _rz_np(psi)) - self.A - t) @ _rx_np(phi) + self.A
 
-    def to_world_np(self, xi, psi, phi, ty, depth):
-        t = np.array([0.0, ty, -depth])
+    def to_world_np(self, xi, psi, phi, ty, depth, tx=0.0):
+        t = np.array([tx, ty, -depth])
         return ((xi - self.A) @ _rx_np(phi).T + self.A + t) @ _rz_np(psi).T
 
-    def gap_np(self, X, psi, phi, ty, depth):
-        g, n0 = self.base.gap_np(self.to_femur_np(X, psi, phi, ty, depth))
+    def gap_np(self, X, psi, phi, ty, depth, tx=0.0):
+        g, n0 = self.base.gap_np(self.to_femur_np(X, psi, phi, ty, depth, tx))
         return g, n0 @ (_rz_np(psi) @ _rx_np(phi)).T
 
     def rigid_increment_np(self, X, pose_old, pose_new):
@@ -193,6 +196,8 @@ class FrameRecord:
     ie_rotation_deg: float
     depth_medial_mm: float
     depth_lateral_mm: float
+    ml_translation_mm: float  #: femur ML position found by equilibrium (+ medial)
+    ml_force_residual_n: float  #: ML contact force on the femur (0 at equilibrium: ML is free)
     femur_force_n: float  #: vertical contact force on the femur (= F at equilibrium)
     force_residual_n: float  #: femur_force - F
     moment_residual_nmm: float  #: moment of the vertical forces about the AP line through the load point
@@ -304,8 +309,10 @@ class KneeGaitModel:
         # pose constants: now (psi, phi, ty) and at the last converged state
         self.c_psi, self.c_phi, self.c_ty = C(0), C(0), C(0)
         self.c_psi0, self.c_phi0, self.c_ty0 = C(0), C(0), C(0)
-        self.c_depth = [C(0), C(0)]  # medial, lateral: the bordered unknowns
-        self.c_depth0 = [C(0), C(0)]
+        #: the bordered unknowns: medial and lateral condyle depth (mm, down), femur ML translation (mm, + medial)
+        self.c_par = [C(0), C(0), C(0)]
+        self.c_par0 = [C(0), C(0), C(0)]
+        self.c_depth = self.c_par[:2]
         self.c_ramp = C(1.0)
         self.condyles = [PosedCondyle(c) for c in femoral_component(cfg, 0.0, (0.0, 0.0, 0.0))]
         self.tray_pieces = tray(cfg)
@@ -318,27 +325,30 @@ class KneeGaitModel:
         X = ufl.SpatialCoordinate(msh) + self.u
         v, du = ufl.TestFunction(self.V), ufl.TrialFunction(self.V)
         u, u_old = self.u, self.u_old
-        dvar = [ufl.variable(c) for c in self.c_depth]
-        # -- femur
-        F_c, B, t_fem = 0, [], []
-        G1, G2, D = 0, 0, [[None, None], [None, None]]
+        dvar = [ufl.variable(c) for c in self.c_par]
+        tx, tx0 = dvar[2], self.c_par0[2]
+        # -- femur: G1 vertical force, G2 moment about the AP load line, G3 ML force (free ML)
+        F_c, B_d, B_x = 0, [], 0
+        G = [0, 0, 0]
+        D = [[0, 0, 0] for _ in range(3)]
         self._fz_forms = []
         for j, cond in enumerate(self.condyles):
             dsj = ds(int(cond.acts_on))
-            g, n = cond.gap_ufl(X, self.c_psi, self.c_phi, self.c_ty, dvar[j])
-            xi = cond.to_femur_ufl(X, self.c_psi, self.c_phi, self.c_ty, dvar[j])
-            dc = X - cond.to_world_ufl(xi, self.c_psi0, self.c_phi0, self.c_ty0, self.c_depth0[j])
+            g, n = cond.gap_ufl(X, self.c_psi, self.c_phi, self.c_ty, dvar[j], tx)
+            xi = cond.to_femur_ufl(X, self.c_psi, self.c_phi, self.c_ty, dvar[j], tx)
+            dc = X - cond.to_world_ufl(xi, self.c_psi0, self.c_phi0, self.c_ty0, self.c_par0[j], tx0)
             t = _penalty_traction(g, n, u, u_old, dc, self.k_n, mu_a, eps)
-            t_fem.append((t, dsj))
             F_c = F_c - ufl.inner(t, v) * dsj
-            B.append(-ufl.inner(ufl.diff(t, dvar[j]), v) * dsj)
+            B_d.append(-ufl.inner(ufl.diff(t, dvar[j]), v) * dsj)
+            B_x = B_x - ufl.inner(ufl.diff(t, tx), v) * dsj
             fz = -t[2]
-            mz = (X[0] - self.x_load) * fz
-            G1 = G1 + fz * dsj
-            G2 = G2 + mz * dsj
-            D[0][j] = ufl.diff(fz, dvar[j]) * dsj
-            D[1][j] = ufl.diff(mz, dvar[j]) * dsj
+            integrands = (fz, (X[0] - self.x_load) * fz, -t[0])
+            for i, q in enumerate(integrands):
+                G[i] = G[i] + q * dsj
+                D[i][j] = ufl.diff(q, dvar[j]) * dsj
+                D[i][2] = D[i][2] + ufl.diff(q, tx) * dsj
             self._fz_forms.append(fem.form(fz * dsj))
+        B = [*B_d, B_x]
         # -- tray (fixed: rigid increment zero)
         zero = ufl.as_vector([0.0, 0.0, 0.0])
         tray_fz = 0
@@ -357,9 +367,9 @@ class KneeGaitModel:
         R = ufl.inner(self.qm.sigma_q, strain_mandel(v)) * dx + F_c
         K = ufl.inner(ufl.dot(tangent_matrix(self.qm.C_q), strain_mandel(du)), strain_mandel(v)) * dx \
             + ufl.derivative(F_c, u, du)
-        Cv = [ufl.derivative(G1, u, v), ufl.derivative(G2, u, v)]
-        self.solver = BorderedNewton(u, R, K, self.c_depth, B, [G1, G2], Cv, D, prefix,
-                                     before_assembly=self.qm.update, weights=[1.0, 1.0 / 20.0],
+        Cv = [ufl.derivative(Gi, u, v) for Gi in G]
+        self.solver = BorderedNewton(u, R, K, self.c_par, B, G, Cv, D, prefix,
+                                     before_assembly=self.qm.update, weights=[1.0, 1.0 / 20.0, 1.0],
                                      max_param_step=0.25, max_backtracks=4, free_steps=4)
         # -- output samplers
         self.s_art = SurfaceSampler.create(self.V1, ft, [SurfaceTag.ARTICULAR_MEDIAL, SurfaceTag.ARTICULAR_LATERAL])
@@ -368,9 +378,9 @@ class KneeGaitModel:
         self.u1 = fem.Function(self.V1)
         self._setup_points()
         self.kin = None  # committed kinematics
-        self.depth = [0.0, 0.0]  # committed depths
+        self.par = [0.0, 0.0, 0.0]  # committed (depth medial, depth lateral, femur ML translation), mm
         self.u_prev = fem.Function(self.V)  # the state before the last committed step (secant predictor)
-        self.depth_prev = None
+        self.par_prev = None
         self._step_len = None
         self.hint = None  # (du, d_depth) of this frame in the previous cycle (cycle predictor)
         self.last_predictor = ""
@@ -399,8 +409,10 @@ class KneeGaitModel:
                     "ml_lateral_xyz": Q[ml].tolist()}
 
     # ------------------------------------------------------------------ state
-    def pose(self, kin: Kinematics, j: int, depth=None):
-        return (kin.psi, kin.phi, kin.ty, self.depth[j] if depth is None else depth)
+    def pose(self, kin: Kinematics, j: int, par=None):
+        """(psi, phi, ty, depth_j, tx) of condyle j at ``kin`` with ``par`` (default: committed)."""
+        p = self.par if par is None else par
+        return (kin.psi, kin.phi, kin.ty, p[j], p[2])
 
     def set_target(self, kin: Kinematics):
         self.c_psi.value, self.c_phi.value, self.c_ty.value = kin.psi, kin.phi, kin.ty
@@ -411,20 +423,20 @@ class KneeGaitModel:
             self._step_len = None
         else:
             self.u_prev.x.array[:] = self.u_old.x.array
-            self.depth_prev = list(self.depth)
+            self.par_prev = list(self.par)
             self._step_len = float(step_len)
         self.u_old.x.array[:] = self.u.x.array
         self.qm.commit()
         self.kin = kin
-        self.depth = [float(c.value) for c in self.c_depth]
+        self.par = [float(c.value) for c in self.c_par]
         self.c_psi0.value, self.c_phi0.value, self.c_ty0.value = kin.psi, kin.phi, kin.ty
-        for c0, d in zip(self.c_depth0, self.depth):
+        for c0, d in zip(self.c_par0, self.par):
             c0.value = d
 
     def state_dict(self) -> dict:
         """The committed state (this rank's arrays): what a checkpoint must hold to continue."""
         return {"u": self.u_old.x.array.copy(), "u_prev": self.u_prev.x.array.copy(), "kin": self.kin,
-                "depth": list(self.depth), "depth_prev": self.depth_prev, "step_len": self._step_len,
+                "par": list(self.par), "par_prev": self.par_prev, "step_len": self._step_len,
                 "ramp": float(self.c_ramp.value), "material_state": self.qm.state.copy(),
                 "n_dofs_local": int(self.u.x.array.size)}
 
@@ -435,17 +447,17 @@ class KneeGaitModel:
         self.u.x.array[:] = d["u"]
         self.u_prev.x.array[:] = d["u_prev"]
         self.c_ramp.value = d["ramp"]
-        for c, v in zip(self.c_depth, d["depth"]):
+        for c, v in zip(self.c_par, d["par"]):
             c.value = v
         self.qm.state = d["material_state"].copy()
         self.qm.revert()
         self.commit(d["kin"])
-        self.depth_prev, self._step_len = d["depth_prev"], d["step_len"]
+        self.par_prev, self._step_len = d["par_prev"], d["step_len"]
 
     def revert(self):
         self.u.x.array[:] = self.u_old.x.array
         self.qm.revert()
-        for c, d in zip(self.c_depth, self.depth):
+        for c, d in zip(self.c_par, self.par):
             c.value = d
 
     def _sample(self, sampler, f):
@@ -464,13 +476,13 @@ class KneeGaitModel:
                 g_old = cond.gap_np(X[side], *self.pose(self.kin, j))[0].min()
                 g_new = cond.gap_np(X[side], *self.pose(kin, j))[0].min()
                 pen = max(-g_old, min_pen)
-                new.append(self.depth[j] + g_new + pen)
+                new.append(self.par[j] + g_new + pen)
         new = self.comm.bcast(new, root=0)
         for c, d in zip(self.c_depth, new):
             c.value = d
 
     def match_force_depths(self, kin: Kinematics, max_it: int = 25) -> bool:
-        """Depths that meet G1 = F and G2 = 0 with u held (the border equations alone).
+        """Depths that meet G1 = F and G2 = 0 with u and the ML position held (the border equations alone).
 
         Newton on the two depths with D = dG/dd (surface functionals only, no cell work):
         the penalty force at the held deformed surface then carries the new load over a
@@ -482,10 +494,10 @@ class KneeGaitModel:
         tgt = np.asarray(self._targets(kin))
         F = max(kin.axial_force_n, 100.0)
         for _ in range(max_it):
-            g = np.array([sol._scalar(f) for f in sol.G]) - tgt
+            g = (np.array([sol._scalar(f) for f in sol.G[:2]]) - tgt[:2])
             if abs(g[0]) <= 1e-3 * F and abs(g[1]) <= 2e-2 * F:
                 return True
-            D = np.array([[sol._scalar(f) for f in row] for row in sol.D])
+            D = np.array([[sol._scalar(f) for f in row[:2]] for row in sol.D[:2]])  # the depths' block
             live = np.abs(np.diag(D)) > 1e-9 * max(np.abs(D).max(initial=0.0), 1e-300)
             dp = np.zeros(2)
             if live.all():
@@ -507,11 +519,11 @@ class KneeGaitModel:
         u* = u_n + r (u_n - u_(n-1)), d* = d_n + r (d_n - d_(n-1)), r = min(step_len / last, 1).
         Returns False (and changes nothing) when there is no last step to continue.
         """
-        if self._step_len is None or self.depth_prev is None:
+        if self._step_len is None or self.par_prev is None:
             return False
         r = min(step_len / self._step_len, 1.0)
         self.u.x.array[:] = self.u_old.x.array + r * (self.u_old.x.array - self.u_prev.x.array)
-        for c, d, d0 in zip(self.c_depth, self.depth, self.depth_prev):
+        for c, d, d0 in zip(self.c_par, self.par, self.par_prev):
             c.value = d + r * (d - d0)
         return True
 
@@ -524,12 +536,12 @@ class KneeGaitModel:
             return False
         du, dd = self.hint
         self.u.x.array[:] = self.u_old.x.array + step_len * du
-        for c, d, inc in zip(self.c_depth, self.depth, dd):
+        for c, d, inc in zip(self.c_par, self.par, dd):
             c.value = d + step_len * inc
         return True
 
     def _targets(self, kin):
-        return [kin.axial_force_n, 0.0]
+        return [kin.axial_force_n, 0.0, 0.0]
 
     def predict(self, kin: Kinematics, step_len: float | None) -> str:
         """Start the Newton from the best of the predictors (smallest merit of the residuals).
@@ -541,18 +553,18 @@ class KneeGaitModel:
         cands = {}
         for name, setter in (("cycle", self.apply_hint), ("secant", self.extrapolate)):
             if step_len is not None and setter(step_len):
-                cands[name] = (self.u.x.array.copy(), [float(c.value) for c in self.c_depth])
+                cands[name] = (self.u.x.array.copy(), [float(c.value) for c in self.c_par])
         self.u.x.array[:] = self.u_old.x.array
         self.predict_depths(kin)
-        cands["geometric"] = (self.u.x.array.copy(), [float(c.value) for c in self.c_depth])
+        cands["geometric"] = (self.u.x.array.copy(), [float(c.value) for c in self.c_par])
         if self.match_force_depths(kin):
-            cands["force"] = (self.u.x.array.copy(), [float(c.value) for c in self.c_depth])
+            cands["force"] = (self.u.x.array.copy(), [float(c.value) for c in self.c_par])
         if len(cands) == 1:
             return "geometric"
         best, best_m = None, np.inf
         for name, (ua, dd) in cands.items():
             self.u.x.array[:] = ua
-            for c, d in zip(self.c_depth, dd):
+            for c, d in zip(self.c_par, dd):
                 c.value = d
             rn, g = self.solver.residuals(self._targets(kin))
             m = self.solver._merit(rn, g)
@@ -560,7 +572,7 @@ class KneeGaitModel:
                 best, best_m = name, m
         ua, dd = cands[best or "geometric"]
         self.u.x.array[:] = ua
-        for c, d in zip(self.c_depth, dd):
+        for c, d in zip(self.c_par, dd):
             c.value = d
         return best or "geometric"
 
@@ -573,8 +585,8 @@ class KneeGaitModel:
         s = self.cfg.solver
         F_scale = max(kin.axial_force_n, 100.0)
         return self.solver.solve(self._targets(kin), tol_r=1e-6 * F_scale,
-                                 tol_g=[1e-6 * F_scale, 2e-5 * F_scale],
-                                 max_it=s.max_newton_iterations, on_singular=lambda j: 0.02)
+                                 tol_g=[1e-6 * F_scale, 2e-5 * F_scale, 1e-6 * F_scale],
+                                 max_it=s.max_newton_iterations, on_singular=lambda j: 0.02 if j < 2 else 0.0)
 
     def advance(self, target: Kinematics, ramp: float | None = None, before_commit=None):
         """Solve from the committed state to ``target`` with cut-backs; commit sub-steps.
@@ -617,7 +629,7 @@ class KneeGaitModel:
     def start_cycle_reference(self):
         self._u_ref = (self._sample(self.s_back, self.u), self._sample(self.s_per, self.u))
 
-    def frame_fields(self, kin_start: Kinematics, depth_start, u_art0, u_back0):
+    def frame_fields(self, kin_start: Kinematics, par_start, u_art0, u_back0):
         """Nodal fields of the frame (rank 0, else None) and the micromotion measures."""
         ua, ub, up = (self._sample(s, self.u) for s in (self.s_art, self.s_back, self.s_per))
         if self.comm.rank != 0:
@@ -628,7 +640,7 @@ class KneeGaitModel:
         best = None
         for j, cond in enumerate(self.condyles):
             pose_new = self.pose(self.kin, j)
-            pose_old = (kin_start.psi, kin_start.phi, kin_start.ty, depth_start[j])
+            pose_old = (kin_start.psi, kin_start.phi, kin_start.ty, par_start[j], par_start[2])
             dc = cond.rigid_increment_np(X, pose_old, pose_new)
             st = nodal_contact_state(X, ua - u_art0, lambda Y: cond.gap_np(Y, *pose_new), self.k_n,
                                      self.mu_a, self.eps, dc)
@@ -831,7 +843,7 @@ def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved):
         if cs is None:
             model.start_cycle_reference()
             cs = {"per_frame": [], "loads": [], "cum": None, "iterations": 0, "recs": [], "elapsed_s": 0.0,
-                  "states": [(model.u_old.x.array.copy(), list(model.depth))], "next_frame": 0,
+                  "states": [(model.u_old.x.array.copy(), list(model.par))], "next_frame": 0,
                   "u_ref": model._u_ref, "timing0": dict(model.solver.timing)}
         model._u_ref = cs["u_ref"]
         per_frame, loads, recs, states = cs["per_frame"], cs["loads"], cs["recs"], cs["states"]
@@ -842,17 +854,17 @@ def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved):
             if prev_states is not None:
                 (u1, d1), (u0, d0) = prev_states[i + 1], prev_states[i]
                 model.hint = (u1 - u0, [a - b for a, b in zip(d1, d0)])
-            kin_start, depth_start = model.kin, list(model.depth)
+            kin_start, par_start = model.kin, list(model.par)
             ua0 = model._sample(model.s_art, model.u_old)
             ub0 = model._sample(model.s_back, model.u_old)
-            def measure(kin_start=kin_start, depth_start=depth_start, ua0=ua0, ub0=ub0):
+            def measure(kin_start=kin_start, par_start=par_start, ua0=ua0, ub0=ub0):
                 # the converged final state, before commit; model.kin is still the start state
                 kin_keep = model.kin
                 model.kin = kin
-                depth_keep = model.depth
-                model.depth = [float(c.value) for c in model.c_depth]
-                out = (model.forces(), model.frame_fields(kin_start, depth_start, ua0, ub0))
-                model.kin, model.depth = kin_keep, depth_keep
+                par_keep = model.par
+                model.par = [float(c.value) for c in model.c_par]
+                out = (model.forces(), model.frame_fields(kin_start, par_start, ua0, ub0))
+                model.kin, model.par = kin_keep, par_keep
                 return out
 
             ok, nit, nsub, cuts, br, meas = model.advance(kin, before_commit=measure)
@@ -867,12 +879,13 @@ def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved):
             (fm, fl, ftray), ff = meas
             stats = comm.bcast(ff["_stats"] if ff else None, root=0)
             fz = fm + fl
-            g1, g2 = br.g_residuals
+            g1, g2, g3 = br.g_residuals
             rec = FrameRecord(
                 cycle=cyc + 1, frame=i + 1, percent=pct, flexion_deg=kin.flexion_deg,
                 axial_force_n=kin.axial_force_n, ap_displacement_mm=kin.ap_displacement_mm,
-                ie_rotation_deg=kin.ie_rotation_deg, depth_medial_mm=model.depth[0],
-                depth_lateral_mm=model.depth[1], femur_force_n=fz, force_residual_n=float(g1),
+                ie_rotation_deg=kin.ie_rotation_deg, depth_medial_mm=model.par[0],
+                depth_lateral_mm=model.par[1], ml_translation_mm=model.par[2], ml_force_residual_n=float(g3),
+                femur_force_n=fz, force_residual_n=float(g1),
                 moment_residual_nmm=float(g2), residual_norm_n=float(br.residual_norm), tray_force_n=ftray,
                 medial_force_n=fm, lateral_force_n=fl, medial_share=fm / fz if fz > 0 else float("nan"),
                 max_pressure_articular_mpa=stats["p_art"], max_pressure_backside_mpa=stats["p_back"],
@@ -884,7 +897,7 @@ def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved):
                 predictor=model.last_predictor)
             recs.append(rec)
             res.records.append(rec)
-            states.append((model.u_old.x.array.copy(), list(model.depth)))
+            states.append((model.u_old.x.array.copy(), list(model.par)))
             if comm.rank == 0:
                 ff.pop("_stats")
                 per_frame.append(ff)

@@ -334,7 +334,7 @@ def tray(design: KneeDesign) -> list:
         L = math.hypot(h, e)
         for sgn, side, tag in ((1.0, "medial", SurfaceTag.LOCK_DOVETAIL_MEDIAL), (-1.0, "lateral", SurfaceTag.LOCK_DOVETAIL_LATERAL)):
             n = np.array([-sgn * h / L, 0.0, -e / L])
-            p0 = np.array([sgn * (xr + e), 0.0, 0.0]) + d * n
+            p0 = np.array([sgn * (xr + e), 0.0, 0.0]) + (d - lock.rail_clearance_mm) * n
             top = Plane(point=(0.0, 0.0, h), normal=(0.0, 0.0, 1.0))
             wall = Plane(point=tuple(p0), normal=tuple(n))
             out.append(Intersection(parts=(top, wall), acts_on=tag, name=f"tray_rail_{side}"))
