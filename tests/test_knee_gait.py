@@ -217,3 +217,18 @@ def test_warm_start_on_a_worn_insert(mesh, run_cocr, tmp_path):
     assert a.mean_cumulative_um == pytest.approx(b.mean_cumulative_um, rel=0.02)
     for r, (_, kin) in zip(warm.records, FRAMES):
         assert abs(r.force_residual_n) <= 1e-5 * kin.axial_force_n
+
+
+def test_free_femur_ml_reaches_ml_force_equilibrium(mesh, run_cocr):
+    """gait.femur_ml = free: the femur's ML position is a third unknown and its ML contact force vanishes."""
+    d = _cfg().model_dump()
+    d["gait"]["femur_ml"] = "free"
+    res = run_knee_gait(KneeRunConfig.model_validate(d), mesh, frames=FRAMES, cycles=1)
+    assert res.error is None, res.error
+    for r, (_, kin) in zip(res.records, FRAMES):
+        F = kin.axial_force_n
+        assert abs(r.ml_force_residual_n) <= 1e-5 * F, r
+        assert abs(r.force_residual_n) <= 1e-5 * F and abs(r.tray_force_n - F) <= 1e-3 * F
+    assert max(abs(r.ml_translation_mm) for r in res.records) > 1e-3  # the femur moves ML in the dish
+    assert all(r.ml_translation_mm == 0.0 for r in run_cocr.records)  # default: ML held
+    assert max(abs(r.ml_force_residual_n) for r in run_cocr.records) > 1e-3  # ... by an ML reaction

@@ -115,4 +115,12 @@ def test_deformable_knee_gait_through_the_cli(tmp_path):
     for surface in ("articular", "backside"):
         f = np.load(r / f"simulate/fields_{surface}.npz")
         assert f["pressure_mpa"].shape[0] == 12 and f["slip_mm"].shape[2] == 3
-    assert (r / "simulate/ap_micromotion.png").is_file()
+    assert (r / "simulate/ap_micromotion.png").is_file() and (r / "simulate/gait_state.pkl").is_file()
+    # identify-k on the J2 fields: the unworn interval from simulate, each worn insert warm-started from the last
+    res = tk("identify-k", "--run", r, "--measured", DATA, "--implant", "mean")
+    assert "unworn interval from the simulate stage" in res.stdout + res.stderr
+    k = json.loads((r / "identify-k/summary.json").read_text())
+    assert k["material"] == "j2" and len(k["rows"]) == 12
+    for row in k["rows"]:
+        assert abs(row["predicted_mm3"] - row["measured_mm3"]) <= 0.015 * row["measured_mm3"] + 1e-12, row
+    assert 0 < k["k_backside_mean"] and 0 < k["k_articular_mean"] < 1e-5

@@ -42,6 +42,9 @@ class GaitSection(_Section):
     max_preconditioning_cycles: int = Field(4, ge=1, le=20)
     micromotion_tolerance: float = Field(0.05, gt=0, lt=1, description="relative change of peak cumulative micromotion")
     axial_offset_medial_fraction: float = Field(0.07, ge=0, le=0.3, description="ISO load offset / tray width")
+    femur_ml: Literal["fixed", "free"] = Field(
+        "fixed", description="femur ML translation: held at 0, or free (found by ML force equilibrium, "
+        "ISO 14243-3; 1.6x the Newton iterations, docs/knee_gait.md)")
     axial_force_scale: float = Field(1.0, gt=0, le=3, description="test condition: axial force x factor")
     ie_rotation_scale: float = Field(1.0, ge=0, le=5, description="test condition: IE rotation x factor")
     ap_displacement_scale: float = Field(1.0, ge=0, le=5, description="test condition: AP displacement x factor")

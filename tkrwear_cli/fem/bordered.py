@@ -82,7 +82,7 @@ class BorderedNewton:
         self.du = fpetsc.create_vector(V)
         self.hook = before_assembly or (lambda: None)
         self.weights = np.ones(self.m) if weights is None else np.asarray(weights, float)
-        self.max_param_step = max_param_step
+        self.max_param_step = np.broadcast_to(np.asarray(max_param_step, float), (self.m,)).copy()
         self.max_backtracks = max_backtracks
         self.free_steps, self.free_growth, self.memory = int(free_steps), float(free_growth), max(int(memory), 1)
         self.ksp = PETSc.KSP().create(self.comm)
@@ -183,9 +183,9 @@ class BorderedNewton:
                     return BorderedResult(False, it, rn, tuple(g), "singular Schur complement")
             for j in np.flatnonzero(~live):
                 dp[j] = on_singular(j)
-            big = np.abs(dp).max(initial=0.0)
-            if big > self.max_param_step:
-                dp *= self.max_param_step / big
+            over = np.abs(dp) / self.max_param_step
+            if over.max(initial=0.0) > 1.0:
+                dp /= over.max()
             # du = z0 + Z dp
             self.z[0].copy(self.du)
             for j in range(self.m):

@@ -367,10 +367,14 @@ class KneeGaitModel:
         R = ufl.inner(self.qm.sigma_q, strain_mandel(v)) * dx + F_c
         K = ufl.inner(ufl.dot(tangent_matrix(self.qm.C_q), strain_mandel(du)), strain_mandel(v)) * dx \
             + ufl.derivative(F_c, u, du)
-        Cv = [ufl.derivative(Gi, u, v) for Gi in G]
-        self.solver = BorderedNewton(u, R, K, self.c_par, B, G, Cv, D, prefix,
-                                     before_assembly=self.qm.update, weights=[1.0, 1.0 / 20.0, 1.0],
+        #: ML of the femur: "free" (ISO 14243-3; third unknown, G3 = 0) or "fixed" at t_x = 0
+        self.ml_free = cfg.gait.femur_ml == "free"
+        m = 3 if self.ml_free else 2
+        Cv = [ufl.derivative(Gi, u, v) for Gi in G[:m]]
+        self.solver = BorderedNewton(u, R, K, self.c_par[:m], B[:m], G[:m], Cv, [row[:m] for row in D[:m]], prefix,
+                                     before_assembly=self.qm.update, weights=[1.0, 1.0 / 20.0, 1.0][:m],
                                      max_param_step=0.25, max_backtracks=4, free_steps=4)
+        self._g3 = fem.form(G[2])
         # -- output samplers
         self.s_art = SurfaceSampler.create(self.V1, ft, [SurfaceTag.ARTICULAR_MEDIAL, SurfaceTag.ARTICULAR_LATERAL])
         self.s_back = SurfaceSampler.create(self.V1, ft, [SurfaceTag.BACKSIDE])
@@ -541,7 +545,7 @@ class KneeGaitModel:
         return True
 
     def _targets(self, kin):
-        return [kin.axial_force_n, 0.0, 0.0]
+        return [kin.axial_force_n, 0.0, 0.0][:self.solver.m]
 
     def predict(self, kin: Kinematics, step_len: float | None) -> str:
         """Start the Newton from the best of the predictors (smallest merit of the residuals).
@@ -585,7 +589,7 @@ class KneeGaitModel:
         s = self.cfg.solver
         F_scale = max(kin.axial_force_n, 100.0)
         return self.solver.solve(self._targets(kin), tol_r=1e-6 * F_scale,
-                                 tol_g=[1e-6 * F_scale, 2e-5 * F_scale, 1e-6 * F_scale],
+                                 tol_g=[1e-6 * F_scale, 2e-5 * F_scale, 1e-6 * F_scale][:self.solver.m],
                                  max_it=s.max_newton_iterations, on_singular=lambda j: 0.02 if j < 2 else 0.0)
 
     def advance(self, target: Kinematics, ramp: float | None = None, before_commit=None):
@@ -621,10 +625,13 @@ class KneeGaitModel:
 
     # ------------------------------------------------------------------ measurements
     def forces(self):
+        """(medial, lateral vertical force on the femur, vertical force of the tray on the insert, ML force on
+        the femur), N. Read before commit: committing zeroes the friction increment."""
         comm = self.comm
         fm, fl = (comm.allreduce(fem.assemble_scalar(f), MPI.SUM) for f in self._fz_forms)
         ft = comm.allreduce(fem.assemble_scalar(self._tray_fz), MPI.SUM)
-        return fm, fl, ft
+        fx = comm.allreduce(fem.assemble_scalar(self._g3), MPI.SUM)
+        return fm, fl, ft, fx
 
     def start_cycle_reference(self):
         self._u_ref = (self._sample(self.s_back, self.u), self._sample(self.s_per, self.u))
@@ -876,10 +883,10 @@ def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved):
                     f"{kin.flexion_deg:.2f} deg) did not converge after {cfg.solver.max_cutbacks} cut-backs "
                     f"({br.reason}); frames before it are kept")
                 return res
-            (fm, fl, ftray), ff = meas
+            (fm, fl, ftray, g3), ff = meas
             stats = comm.bcast(ff["_stats"] if ff else None, root=0)
             fz = fm + fl
-            g1, g2, g3 = br.g_residuals
+            g1, g2 = br.g_residuals[:2]
             rec = FrameRecord(
                 cycle=cyc + 1, frame=i + 1, percent=pct, flexion_deg=kin.flexion_deg,
                 axial_force_n=kin.axial_force_n, ap_displacement_mm=kin.ap_displacement_mm,

@@ -47,7 +47,7 @@ def _targets(measured, implant: str) -> dict:
 
 def run_identify_k(run_dir: Path, measured_csv: Path, implant: str = "all", overrides=None, progress=print) -> dict:
     from tkrwear_cli.io.measured import read_measured
-    from tkrwear_cli.stages.knee import knee_fields
+    from tkrwear_cli.stages.knee import knee_fields, unworn_from_simulate
     from tkrwear_cli.stages.plots import series_plot
     from tkrwear_cli.wear.evolution import SURFACE_TAGS, surface_frames, wall_nodes
     from tkrwear_cli.wear.geometry_update import (
@@ -71,6 +71,10 @@ def run_identify_k(run_dir: Path, measured_csv: Path, implant: str = "all", over
     rows = []
     meta = {}
     unworn = {}  # the first interval's fields and gait state: the same unworn insert for every implant
+    cached = unworn_from_simulate(run_dir, cfg)
+    if cached is not None:
+        unworn.update(fields=cached[0], meta=cached[1], state=cached[2])
+        progress("identify-k: unworn interval from the simulate stage (same gait configuration)")
     with building(run_dir, "identify-k") as tmp:
         for imp, by_surface in targets.items():
             points = base.points.copy()

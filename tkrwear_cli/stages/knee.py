@@ -7,11 +7,17 @@ predict stages call it on the mesh of the moment (unworn or worn).
 
 from __future__ import annotations
 
+import json
+import pickle
 import time
 from pathlib import Path
 
 import numpy as np
 
+#: the FE gait's final state, written by simulate (pickle; read back only by this tool)
+GAIT_STATE = "gait_state.pkl"
+#: config sections that define the gait solution on a given mesh
+GAIT_SECTIONS = ("material", "gait", "contact", "solver")
 
 
 def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict | None = None):
@@ -80,3 +86,41 @@ def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict
     fields = {s: dict(f) for s, f in res.fields.items()}
     fields["backside"]["cumulative_micromotion_um"] = cum
     return fields, rows, {**meta, "wall_s": time.perf_counter() - t0}
+
+
+def write_gait_state(folder: Path, chain: dict) -> Path | None:
+    """``folder/gait_state.pkl`` from a ``knee_fields`` chain (FE only), for identify-k and predict."""
+    if not chain or chain.get("state") is None:
+        return None
+    from tkrwear_cli.io.atomic import atomic_path
+
+    with atomic_path(Path(folder) / GAIT_STATE) as tmp:
+        with open(tmp, "wb") as f:
+            pickle.dump(chain["state"], f, protocol=pickle.HIGHEST_PROTOCOL)
+    return Path(folder) / GAIT_STATE
+
+
+def unworn_from_simulate(run_dir: Path, cfg):
+    """The simulate stage's unworn-insert fields, summary and final gait state, or None.
+
+    Reused by identify-k and predict for their first (unworn) interval when simulate ran the
+    FE gait with the same material, gait, contact and solver sections (its manifest's config
+    snapshot; the caller has verified the manifest's hashes). Saves one cold gait run and
+    lets the worn inserts start from the preconditioned state.
+    """
+    from tkrwear_cli.config.load import config_to_dict
+
+    sim = Path(run_dir) / "simulate"
+    if cfg.material.is_rigid or not (sim / GAIT_STATE).is_file():
+        return None
+    snap = json.loads((sim / "manifest.json").read_text()).get("config", {})
+    now = config_to_dict(cfg)
+    if any(snap.get(k) != now.get(k) for k in GAIT_SECTIONS):
+        return None
+    fields = {}
+    for surface in ("articular", "backside"):
+        with np.load(sim / f"fields_{surface}.npz", allow_pickle=False) as z:
+            fields[surface] = {k: z[k] for k in z.files if k != "meta"}
+    with open(sim / GAIT_STATE, "rb") as f:
+        state = pickle.load(f)
+    return fields, json.loads((sim / "summary.json").read_text()), state

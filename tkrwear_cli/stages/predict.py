@@ -77,7 +77,7 @@ def _measured_means(measured_csv: Path | None) -> dict:
 def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list[str] | None = None,
                 progress=print) -> dict:
     from tkrwear_cli.loop.predictions import make_predictions, write_predictions
-    from tkrwear_cli.stages.knee import knee_fields
+    from tkrwear_cli.stages.knee import knee_fields, unworn_from_simulate
     from tkrwear_cli.stages.plots import series_plot, wear_depth_maps
     from tkrwear_cli.wear.evolution import evolve
 
@@ -117,8 +117,13 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
                 progress(f"predict: condition '{cond}'")
 
             chain = {}  # the FE gait continues from the last geometry's state (same topology)
+            cached = unworn_from_simulate(run_dir, cfg_c)
 
-            def simulate(msh, cfg_c=cfg_c, chain=chain):
+            def simulate(msh, cfg_c=cfg_c, chain=chain, cached=cached):
+                if cached is not None and Path(msh) == run_dir / "mesh" / MESH_FILE:
+                    chain["state"] = cached[2]
+                    frame_rows["meta"] = {k: v for k, v in cached[1].items() if k != "frames"}
+                    return cached[0]
                 fields, frames, meta = knee_fields(cfg_c, msh, chain=chain)
                 frame_rows["meta"] = meta
                 return fields

@@ -196,8 +196,10 @@ def _run_knee_stage(run_dir: Path, man: dict, cfg, overrides: list[str], progres
     with building(run_dir, "simulate") as tmp:
         t0 = time.perf_counter()
         progress(f"simulate: knee '{cfg.name}', {cfg.material.name}, {cfg.gait.n_frames} frames of {cfg.gait.waveform}")
+        chain = {}
         try:
-            fields, frames, meta = knee_fields(cfg, run_dir / "mesh" / MESH_FILE, progress=progress, checkpoint=ck)
+            fields, frames, meta = knee_fields(cfg, run_dir / "mesh" / MESH_FILE, progress=progress, checkpoint=ck,
+                                               chain=chain)
         except ConvergenceError as e:
             raise ConvergenceError(f"{e}; the converged frames are kept in {ck.dir}: rerun `tkrwear simulate --run "
                                    f"{run_dir}` (solver settings may change) to continue from there") from None
@@ -211,7 +213,10 @@ def _run_knee_stage(run_dir: Path, man: dict, cfg, overrides: list[str], progres
                    "surfaces": sorted(fields), "approximate_loading": bool(meta.get("approximate_loading", True)),
                    **{k: v for k, v in meta.items() if k not in ("contact_model",)},
                    "wall_s": time.perf_counter() - t0, "frames": frames}
+        from tkrwear_cli.stages.knee import write_gait_state
         from tkrwear_cli.stages.plots import knee_simulate_plots
+
+        write_gait_state(tmp, chain)
 
         summary["plots"] = knee_simulate_plots(fields, frames, tmp)
         write_json(tmp / SUMMARY, summary)

@@ -1,0 +1,152 @@
+"""Backside micromotion of the AMK against the knee simulator (seed 3.3, Table 9), and its lock-clearance sensitivity.
+
+For each case (material, tray finish, pin clearance, rail clearance) the deformable knee gait
+(docs/knee_gait.md) runs the ISO 14243-3 cycle with preconditioning (5 % rule) and reports the
+last cycle's maximum AP micromotion per condyle, ML and IE ranges, cumulative backside
+micromotion, iterations and time. The measured row is McNulty et al. as the seed prints it
+(data/backside_micromotion_amk.csv: 510 +- 275 um medial, 345 +- 190 um lateral, polished CoCr);
+the thesis's own model rows are printed beside, for comparison only.
+
+Assumptions, in every row: the AMK dimensions (docs/geometry.md), the ISO waveform beyond 14 %
+of the cycle (docs/loading.md), and the lock clearances, which no source gives for the AMK: the
+sweep shows what clearance the measured micromotion would imply; it is not a measurement.
+
+Writes benchmarks/out/knee_micromotion.{csv,md,png}. Usage:
+``python knee_micromotion.py [SIZE_CONTACT_MM]`` (default 2.5 mm; the seed's mesh is 0.889 mm).
+"""
+
+from __future__ import annotations
+
+import csv
+import sys
+import time
+
+from _common import OUT, ROOT, RUNS, machine_note, write_tables
+
+#: (material, tray finish, pin clearance mm, rail clearance mm[, femur ML])
+CASES = [
+    ("j2", "cocr_polished", 0.0, 0.0),
+    ("j2", "cocr_polished", 0.1, 0.0),
+    ("j2", "cocr_polished", 0.2, 0.0),
+    ("j2", "cocr_polished", 0.3, 0.0),
+    ("j2", "cocr_polished", 0.4, 0.0),
+    ("linear_elastic", "cocr_polished", 0.0, 0.0),
+    ("linear_elastic", "cocr_polished", 0.2, 0.0),
+    ("viscoelastic", "cocr_polished", 0.0, 0.0),
+    ("viscoelastic", "cocr_polished", 0.2, 0.0),
+    ("j2", "ti_grit_blasted", 0.0, 0.0),
+    ("j2", "cocr_polished", 0.0, 0.0, "free"),
+    ("j2", "cocr_polished", 0.2, 0.0, "free"),
+]
+
+
+def run_case(material, finish, pin_c, rail_c, femur_ml="fixed", *, size_mm, design="amk_dovetail", lock=None):
+    import dolfinx_solver  # noqa: F401
+
+    from tkrwear_cli.config.design import load_design
+    from tkrwear_cli.config.knee import KneeRunConfig
+    from tkrwear_cli.fem.knee_gait import run_knee_gait
+    from tkrwear_cli.geometry.knee import build_insert
+
+    d = load_design(ROOT / f"configs/designs/{design}.toml").model_dump()
+    d["mesh"]["size_contact_mm"] = size_mm
+    if d["lock"]["kind"] == "dovetail":
+        d["lock"]["pin_clearance_mm"], d["lock"]["rail_clearance_mm"] = pin_c, rail_c
+    d["lock"].update(lock or {})
+    cfg = KneeRunConfig.model_validate({**d, "material": {"name": material}, "contact": {"tray_finish": finish},
+                                        "gait": {"femur_ml": femur_ml}})
+    tag = "_".join(f"{k}{v}" for k, v in sorted((lock or {}).items()))
+    msh = RUNS / f"micromotion_{design}_h{size_mm}_pin{pin_c}_rail{rail_c}{tag}.msh"
+    msh.parent.mkdir(parents=True, exist_ok=True)
+    if not msh.is_file():
+        build_insert(cfg, msh)
+    t0 = time.perf_counter()
+    res = run_knee_gait(cfg, msh)
+    if res.error is not None:
+        raise res.error
+    c = res.cycles[-1]
+    last = [r for r in res.records if r.cycle == c.cycle]
+    tx = [r.ml_translation_mm for r in last]
+    return {"source": "tkrwear", "design": design, "interference_mm": cfg.lock.interference_mm, "material": material, "tray": finish, "femur_ml": femur_ml, "pin_clearance_mm": pin_c,
+            "rail_clearance_mm": rail_c, "ap_max_medial_um": c.ap_max_medial_um, "ap_max_lateral_um": c.ap_max_lateral_um,
+            "ml_range_um": c.ml_range_um, "ie_range_deg": c.ie_range_deg,
+            "cumulative_peak_um": c.peak_cumulative_um, "cumulative_mean_um": c.mean_cumulative_um,
+            "femur_ml_travel_mm": max(tx) - min(tx), "cycles": len(res.cycles),
+            "newton_iterations": sum(r.newton_iterations for r in res.records),
+            "max_force_residual_n": max(abs(r.force_residual_n) for r in res.records),
+            "max_ml_force_residual_n": max(abs(r.ml_force_residual_n) for r in res.records),
+            "dofs": res.dofs, "wall_s": time.perf_counter() - t0,
+            "series_medial_um": [r.ap_micromotion_medial_um for r in last],
+            "series_lateral_um": [r.ap_micromotion_lateral_um for r in last],
+            "percent": [r.percent for r in last]}
+
+
+def measured_rows():
+    rows = []
+    with open(ROOT / "data" / "backside_micromotion_amk.csv") as f:
+        for r in csv.DictReader(line for line in f if not line.startswith("#")):
+            rows.append(r)
+    return rows
+
+
+def plot(rows, meas, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cocr = [r for r in rows if r["tray"] == "cocr_polished"]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    ax = axes[0]
+    m = next(r for r in meas if r["kind"] == "measured")
+    for side, col, off in (("medial", "C0", -0.15), ("lateral", "C1", 0.15)):
+        mu, sd = float(m[f"ap_{side}_um"]), float(m[f"ap_{side}_spread_um"])
+        ax.axhspan(mu - sd, mu + sd, color=col, alpha=0.12)
+        ax.axhline(mu, color=col, lw=0.8, ls="--")
+        for mat, mk in (("j2", "o"), ("linear_elastic", "s"), ("viscoelastic", "^")):
+            sel = [r for r in cocr if r["material"] == mat and r["rail_clearance_mm"] == 0.0 and r["femur_ml"] == "fixed"]
+            ax.plot([r["pin_clearance_mm"] + off * 0.1 for r in sel], [r[f"ap_max_{side}_um"] for r in sel], mk + "-",
+                    color=col, label=f"{side}, {mat}")
+    ax.set_xlabel("pin clearance (mm, radial) [assumption: not published for the AMK]")
+    ax.set_ylabel("max AP micromotion (um)")
+    ax.set_title("AMK, polished CoCr: model vs knee simulator (band: McNulty mean +- spread)", fontsize=9)
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(alpha=0.3)
+    ax = axes[1]
+    for r in rows:
+        if r["material"] == "j2" and r["femur_ml"] == "fixed" and r["pin_clearance_mm"] in (0.0, 0.2):
+            avg = [(a + b) / 2 for a, b in zip(r["series_medial_um"], r["series_lateral_um"])]
+            ax.plot(r["percent"], avg, label=f"{r['tray']}, pin clearance {r['pin_clearance_mm']} mm")
+    ax.set_xlabel("gait cycle (%) [ISO 14243-3, approximate beyond 14 %]")
+    ax.set_ylabel("average AP micromotion of the condyles (um)")
+    ax.set_title("J2: average AP micromotion over the cycle (DiSilvestro Ti: about 0-70 um)", fontsize=9)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(size_mm: float):
+    rows = [run_case(*c, size_mm=size_mm) for c in CASES]
+    meas = measured_rows()
+    table = [{k: v for k, v in r.items() if not k.startswith("series") and k != "percent"} for r in rows]
+    for m in meas:
+        row = {k: "" for k in table[0]}
+        row.update({"source": m["source"], "material": m["kind"], "tray": "cocr_polished",
+                    "ap_max_medial_um": m["ap_medial_um"] + (f" +- {m['ap_medial_spread_um']}" if m["ap_medial_spread_um"] else ""),
+                    "ap_max_lateral_um": m["ap_lateral_um"] + (f" +- {m['ap_lateral_spread_um']}" if m["ap_lateral_spread_um"] else ""),
+                    "ml_range_um": m["ml_um"], "ie_range_deg": m["ie_deg"]})
+        table.append(row)
+    OUT.mkdir(parents=True, exist_ok=True)
+    plot(rows, meas, OUT / "knee_micromotion.png")
+    comments = [machine_note(), f"mesh size_contact_mm = {size_mm} (P1, {rows[0]['dofs']} DOFs)",
+                "assumptions: AMK dimensions (docs/geometry.md), ISO 14243-3 beyond 14 % (docs/loading.md), "
+                "lock clearances (not published for the AMK: a sweep, not a measurement)",
+                "measured: McNulty et al. via the seed (magnitude +- spread as printed); thesis rows: its Table 9, "
+                "for comparison only", "plot: knee_micromotion.png"]
+    write_tables("knee_micromotion", "Backside micromotion of the AMK (seed 3.3)", table, comments)
+
+
+if __name__ == "__main__":
+    main(float(sys.argv[1]) if len(sys.argv) > 1 else 2.5)
