@@ -1,4 +1,4 @@
-# tkrwear: make setup | make test | make demo | make bench
+# tkrwear: make setup | make test | make demo | make demo-fast | make bench
 SHELL := /bin/bash
 VENV := .venv
 PY := $(VENV)/bin/python
@@ -9,7 +9,7 @@ FIND_PY = for p in python3.12 python3.13 python3 $$(ls -d $$HOME/.pyenv/versions
     if command -v $$p >/dev/null 2>&1 && $$p -c 'import sys; sys.exit(0 if sys.version_info >= (3, 12) else 1)' >/dev/null 2>&1; then echo $$p; exit 0; fi; \
   done; echo "no Python >= 3.12 found (tried PATH and ~/.pyenv/versions)" >&2; exit 1
 
-.PHONY: setup test demo bench clean
+.PHONY: setup test demo demo-fast bench clean
 
 $(STAMP): pyproject.toml
 	@py=$$($(FIND_PY)) || exit 1; echo "using $$py ($$($$py --version))"; \
@@ -26,6 +26,9 @@ test: $(STAMP)
 
 demo: $(STAMP)
 	@bash scripts/demo.sh
+
+demo-fast: $(STAMP)
+	@DEMO_SOLVER=rigid bash scripts/demo.sh
 
 bench: $(STAMP)
 	@bash benchmarks/run_all.sh

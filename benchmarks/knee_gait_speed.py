@@ -100,4 +100,4 @@ if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "--worker":
         worker(sys.argv[2], sys.argv[3])
     else:
-        main(sys.argv[1:] or ["low", "medium"])
+        main(sys.argv[1:] or ["medium", "low"])

@@ -1,27 +1,38 @@
 #!/usr/bin/env bash
 # The user's main job on the AMK: mesh, simulate, identify-k, predict and diagnose against the
-# shipped knee-simulator data (seed Tables 6-7), then the Hertz check of the contact core.
+# shipped knee-simulator data (seed Tables 6-7), with progress on every stage.
 #
-# Contact: the rigid-body fast path (material.name = rigid_j2rb, articular surface only, no
-# backside) at mesh level low; the deformable J2 knee gait is reported separately when built.
-# Loading: ISO 14243-3, approximate beyond the public 0-14 % of the cycle.
+# Contact (DEMO_SOLVER): j2 (default) = the deformable J2 insert between the rigid femur and
+# tray at mesh level low, articular and backside surfaces, 24 frames per ISO 14243-3 cycle and a
+# geometry update every 0.5 Mc (the defaults are 50 frames and 0.25 Mc; these halve the time);
+# rigid = the rigid-body fast path (rigid_j2rb, articular surface only, no backside, ~2 min).
+# Loading: ISO 14243-3, approximate beyond the public 0-14 % of the cycle; AMK dimensions are
+# assumptions (docs/geometry.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
 DATA=data/knee_simulator_amk_interval_wear.csv
-RUN=${RUN:-runs/demo_amk}
+SOLVER=${DEMO_SOLVER:-j2}
+RUN=${RUN:-runs/demo_amk_$SOLVER}
 rm -rf "$RUN"
-echo "== 1/5 mesh (AMK dovetail, level low)"
+T0=$(date +%s)
+if [ "$SOLVER" = rigid ]; then
+  MAT='material.name="rigid_j2rb"'; FRAMES=50; UPD=0.25
+else
+  MAT='material.name="j2"'; FRAMES=24; UPD=0.5
+fi
+echo "== 1/5 mesh (AMK dovetail, level low, $SOLVER)"
 $BIN/tkrwear mesh configs/designs/amk_dovetail.toml --run "$RUN" --set 'mesh.level="low"' \
-  --set 'material.name="rigid_j2rb"' --set gait.n_frames=50
-echo "== 2/5 simulate (one ISO 14243-3 cycle, rigid-body fast path)"
+  --set "$MAT" --set gait.n_frames=$FRAMES --set wear.update_mc=$UPD
+echo "== 2/5 simulate (ISO 14243-3 cycles until the backside micromotion settles)"
 $BIN/tkrwear simulate --run "$RUN"
 echo "== 3/5 identify-k (mean of the six implants, 0.5 Mc intervals)"
 $BIN/tkrwear identify-k --run "$RUN" --measured $DATA --implant mean
-echo "== 4/5 predict (energy_mo, 12 geometry updates to 3 Mc, creep)"
+echo "== 4/5 predict (energy_mo, geometry updates to 3 Mc, creep)"
 $BIN/tkrwear predict --run "$RUN" --measured $DATA
 echo "== 5/5 diagnose (residual, candidate effects, error before/after)"
 $BIN/tkrwear diagnose --run "$RUN" --measured $DATA
 echo
-echo "results in $RUN/: simulate/maps_articular.png, identify-k/k_articular.png,"
-echo "  predict/intervals_articular.png, predict/wear_depth_articular.png, diagnose/report.md"
+echo "demo ($SOLVER) took $(( $(date +%s) - T0 )) s; results in $RUN/:"
+echo "  simulate/ap_micromotion.png, simulate/cumulative_backside_micromotion.png, simulate/maps_*.png,"
+echo "  identify-k/k_articular.png, predict/intervals_*.png, predict/wear_depth_*.png, diagnose/report.md"
