@@ -124,3 +124,11 @@ def test_deformable_knee_gait_through_the_cli(tmp_path):
     for row in k["rows"]:
         assert abs(row["predicted_mm3"] - row["measured_mm3"]) <= 0.015 * row["measured_mm3"] + 1e-12, row
     assert 0 < k["k_backside_mean"] and 0 < k["k_articular_mean"] < 1e-5
+    # predict on the J2 fields: both surfaces worn, volume accounting, worn inserts chained
+    tk("predict", "--run", r, "--measured", DATA, "--set", "wear.update_mc=0.5")
+    p = json.loads((r / "predict/summary.json").read_text())
+    for surface in ("articular", "backside"):
+        rows = [x for x in p["intervals"] if x["surface"] == surface]
+        assert len(rows) == 6 and all(x["predicted_mm3"] > 0 for x in rows), surface
+        vc = p["volume_check"][surface]
+        assert vc["mesh_lost_mm3"] == pytest.approx(vc["depth_sum_mm3"], rel=0.02)
