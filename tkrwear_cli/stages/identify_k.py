@@ -87,7 +87,7 @@ def run_identify_k(run_dir: Path, measured_csv: Path, implant: str = "all", over
                     fields, meta = unworn["fields"], unworn["meta"]
                     chain["state"] = unworn["state"]
                 else:
-                    fields, _, meta = knee_fields(cfg, msh, chain=chain)
+                    fields, _, meta = knee_fields(cfg, msh, chain=chain, progress=progress, progress_every=10)
                     if j == 0:
                         unworn.update(fields=fields, meta=meta, state=chain.get("state"))
                 normals = surface_normals(points, tri_all, base.tets)[surf_nodes]

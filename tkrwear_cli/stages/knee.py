@@ -20,7 +20,8 @@ GAIT_STATE = "gait_state.pkl"
 GAIT_SECTIONS = ("material", "gait", "contact", "solver")
 
 
-def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict | None = None):
+def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict | None = None,
+                progress_every: int = 1):
     """Contact fields of one gait cycle on ``msh_path`` for the configured material.
 
     ``checkpoint``: a ``GaitCheckpoint`` for the FE gait (resume after a stop); ignored by
@@ -32,14 +33,14 @@ def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict
     if cfg.material.is_rigid:
         from tkrwear_cli.contact.knee_rigid import simulate_knee_rigid
 
-        res = simulate_knee_rigid(cfg, msh_path, progress=progress)
+        res = simulate_knee_rigid(cfg, msh_path, progress=progress if progress_every == 1 else None)
         meta = dict(res.meta)
         meta.setdefault("backside", "none: the rigid-body fast path models the articular surface only")
         return {"articular": res.fields}, list(res.rows), {**meta, "wall_s": res.wall_s}
     from tkrwear_cli.fem.knee_gait import run_knee_gait
 
     def report(rec):
-        if progress:
+        if progress and (rec.frame % progress_every == 0 or rec.frame == 1):
             progress(f"  cycle {rec.cycle} frame {rec.frame:3d} ({rec.percent:5.1f} %) F {rec.axial_force_n:7.1f} N "
                      f"residual {rec.force_residual_n:.1e} N / {rec.moment_residual_nmm:.1e} N mm  "
                      f"AP med/lat {rec.ap_micromotion_medial_um:6.1f}/{rec.ap_micromotion_lateral_um:6.1f} um  "

@@ -124,7 +124,7 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
                     chain["state"] = cached[2]
                     frame_rows["meta"] = {k: v for k, v in cached[1].items() if k != "frames"}
                     return cached[0]
-                fields, frames, meta = knee_fields(cfg_c, msh, chain=chain)
+                fields, frames, meta = knee_fields(cfg_c, msh, chain=chain, progress=progress, progress_every=10)
                 frame_rows["meta"] = meta
                 return fields
 
