@@ -35,6 +35,8 @@ CASES = [
     ("viscoelastic", "cocr_polished", 0.0, 0.0),
     ("viscoelastic", "cocr_polished", 0.2, 0.0),
     ("j2", "ti_grit_blasted", 0.0, 0.0),
+    ("j2", "cocr_polished", 0.2, 0.1),
+    ("j2", "cocr_polished", 0.2, 0.2),
     ("j2", "cocr_polished", 0.0, 0.0, "free"),
     ("j2", "cocr_polished", 0.2, 0.0, "free"),
 ]
