@@ -21,7 +21,7 @@ import subprocess
 import sys
 import time
 
-from _common import BIN, OUT, ROOT, RUNS, machine_note, summary, tkrwear, write_tables
+from _common import BIN, ROOT, RUNS, machine_note, summary, tkrwear, write_tables
 
 CYCLES = 2
 FRAMES = 50
@@ -40,7 +40,8 @@ def worker(level: str, out: str) -> None:
     res = run_knee_gait(cfg, run / "mesh" / "part.msh", n_frames=FRAMES, cycles=CYCLES)
     total = time.perf_counter() - t0
     if MPI.COMM_WORLD.rank == 0:
-        Path = __import__("pathlib").Path
+        from pathlib import Path
+
         Path(out).write_text(json.dumps({
             "error": None if res.error is None else str(res.error), "dofs": res.dofs, "total_s": total,
             "seating_s": sum(s["wall_s"] for s in res.seating),
@@ -78,7 +79,6 @@ def main(levels):
     run = RUNS / "knee_speed_rigid"
     tkrwear("mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", run, "--set", 'mesh.level="low"',
             "--set", 'material.name="rigid_j2rb"', "--set", f"gait.n_frames={FRAMES}")
-    t0 = time.perf_counter()
     tkrwear("simulate", "--run", run)
     s = summary(run)
     rows.append({"solver": "rigid_j2rb fast path (articular only)", "level": "low", "dofs": 0, "ranks": 1, "cycle": 1,
