@@ -142,6 +142,7 @@ def _run_knee(run_dir, data, overrides, progress, n_grid, decades):
     from tkrwear_cli.stages.mesh import CONFIG_FILE, MESH_FILE
     from tkrwear_cli.stages.simulate import effective_config
     from tkrwear_cli.wear.calibrate_knee import FrozenGeometryModel, KneeIntervals, fit_knee_energy_mo
+    from tkrwear_cli.stages.knee import read_fields
     from tkrwear_cli.wear.evolution import surface_frames
     from tkrwear_cli.wear.laws import EnergyMOParams
 
@@ -154,8 +155,7 @@ def _run_knee(run_dir, data, overrides, progress, n_grid, decades):
     if not fields_path.is_file():
         raise TkrwearError(f"{fields_path}: missing; rerun `tkrwear simulate` on this run directory")
     m, rows = _measured_means(data)
-    with np.load(fields_path) as f:
-        frames = surface_frames({k: f[k] for k in f.files if k != "meta"})
+    frames = surface_frames(read_fields(fields_path))
     w = cfg.wear
     base = EnergyMOParams(mu=cfg.contact.articular_friction, mode_mechanism=1.0)
     iv = KneeIntervals([r["interval_start_mc"] for r in rows], [r["interval_end_mc"] for r in rows],

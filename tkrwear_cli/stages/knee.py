@@ -101,6 +101,12 @@ def write_gait_state(folder: Path, chain: dict) -> Path | None:
     return Path(folder) / GAIT_STATE
 
 
+def read_fields(path: Path) -> dict:
+    """The arrays of a ``fields_<surface>.npz`` (docs/fields.md), without its ``meta`` string."""
+    with np.load(path, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files if k != "meta"}
+
+
 def unworn_from_simulate(run_dir: Path, cfg):
     """The simulate stage's unworn-insert fields, summary and final gait state, or None.
 
@@ -118,10 +124,7 @@ def unworn_from_simulate(run_dir: Path, cfg):
     now = config_to_dict(cfg)
     if any(snap.get(k) != now.get(k) for k in GAIT_SECTIONS):
         return None
-    fields = {}
-    for surface in ("articular", "backside"):
-        with np.load(sim / f"fields_{surface}.npz", allow_pickle=False) as z:
-            fields[surface] = {k: z[k] for k in z.files if k != "meta"}
+    fields = {surface: read_fields(sim / f"fields_{surface}.npz") for surface in ("articular", "backside")}
     with open(sim / GAIT_STATE, "rb") as f:
         state = pickle.load(f)
     return fields, json.loads((sim / "summary.json").read_text()), state
