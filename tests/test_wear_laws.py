@@ -16,6 +16,9 @@ from tkrwear_cli.wear import (WEAR_LAWS, AbdelgaiedLaw, ArchardLaw, ArchardParam
                               pin_on_disk_frames, predict_volumes_mm3, principal_orientation_rad,
                               recovered_creep_depth_mm, seed_energy_mo_params,
                               steady_volume_per_cycle_mm3)
+from tkrwear_cli.wear.laws import (DEFAULT_ISOTROPIC_TOUGHENING, TURELL_PEAK_ASPECT_RATIO,
+                                   isotropic_toughening_for_peak, orientation_order,
+                                   rectangle_periodic_wear)
 
 LOAD_N = 150.0
 AREA_MM2 = 50.0
@@ -154,12 +157,12 @@ def rect_closed_form_mm3(r_over_total, perimeter_half, p, params):
 
 
 @pytest.mark.parametrize("m_mc", [EnergyMOParams().m_mc_n_per_mm, 2.0, 0.05])
-def test_energy_mo_rectangular_aspect_ratio_curve(m_mc):
-    """The law's periodic wear on rectangles of fixed perimeter equals the hand-solved fixed
-    point. Finding (docs/wear.md): it is symmetric in A <-> B and peaks AT 0.5 for the defaults
-    and for every M tried, so this reading does not reproduce the seed's claim (4.5) that the
-    model explains a peak below 0.5 (Turell: 0.3)."""
-    params = EnergyMOParams(m_mc_n_per_mm=m_mc)
+def test_energy_mo_seed_limit_rectangular_curve_peaks_at_half(m_mc):
+    """alpha = 0 (the seed's eqs. 11-16 alone): the law's periodic wear on rectangles of fixed
+    perimeter equals the hand-solved fixed point, is symmetric in A <-> B and peaks AT 0.5 for
+    the defaults and for every M tried: the printed model cannot place the peak below 0.5
+    (docs/wear.md, "Aspect-ratio finding")."""
+    params = EnergyMOParams(m_mc_n_per_mm=m_mc, isotropic_toughening=0.0)
     law = EnergyMOLaw(params)
     v = np.array([steady_volume_per_cycle_mm3(law, rect(10 * r, 10 * (1 - r))) for r in RATIOS])
     ref = np.array([rect_closed_form_mm3(r, 10.0, P_MPA, params) for r in RATIOS])
@@ -167,6 +170,46 @@ def test_energy_mo_rectangular_aspect_ratio_curve(m_mc):
     assert RATIOS[int(np.argmax(v))] == 0.5
     v_mirror = steady_volume_per_cycle_mm3(law, rect(7.0, 3.0))
     assert v_mirror == pytest.approx(v[3], rel=1e-8)
+
+
+@pytest.mark.parametrize("m_mc", [EnergyMOParams().m_mc_n_per_mm, 2.0, 0.05])
+def test_energy_mo_rectangular_aspect_ratio_peak_below_half(m_mc):
+    """Default law (texture factor alpha = 0.4358): the periodic wear is the closed form times
+    1 - alpha (1 - |1 - 2r|) and its peak over A/(A+B) lies below 0.5 for every M tried; in
+    the small-work limit (the default M: mu p (A+B) / M = 0.017) it lies at Turell's 0.3."""
+    params = EnergyMOParams(m_mc_n_per_mm=m_mc)
+    law = EnergyMOLaw(params)
+    fine = np.linspace(0.05, 0.5, 46)
+    v = np.array([steady_volume_per_cycle_mm3(law, rect(10 * r, 10 * (1 - r))) for r in fine])
+    texture = 1 - params.isotropic_toughening * (1 - np.abs(1 - 2 * fine))
+    ref = np.array([rect_closed_form_mm3(r, 10.0, P_MPA, params) for r in fine]) * texture
+    np.testing.assert_allclose(v, ref, rtol=1e-8)
+    kappa = params.mu * P_MPA * 10.0 / m_mc
+    np.testing.assert_allclose(v, params.r_w_mm * AREA_MM2 * rectangle_periodic_wear(fine, kappa,
+                                                                                    params.isotropic_toughening),
+                               rtol=1e-8)
+    peak = fine[int(np.argmax(v))]
+    assert peak < 0.5 and v[-1] < 0.97 * v.max()
+    if kappa < 0.1:
+        assert peak == pytest.approx(TURELL_PEAK_ASPECT_RATIO, abs=0.011)
+    # symmetric in A <-> B
+    assert steady_volume_per_cycle_mm3(law, rect(7.0, 3.0)) == pytest.approx(v[25], rel=1e-8)
+
+
+def test_default_isotropic_toughening_is_the_fit_to_turells_peak():
+    assert isotropic_toughening_for_peak() == pytest.approx(DEFAULT_ISOTROPIC_TOUGHENING, abs=2e-4)
+    assert EnergyMOParams().isotropic_toughening == DEFAULT_ISOTROPIC_TOUGHENING
+    r = np.linspace(1e-4, 0.5, 20001)
+    w = rectangle_periodic_wear(r, 1e-3, DEFAULT_ISOTROPIC_TOUGHENING)
+    assert r[int(np.argmax(w))] == pytest.approx(0.3, abs=2e-3)
+    # orientation order of the paths: 1 unidirectional, 0 square and circle, (B-A)/(A+B) rectangle
+    uni = pin_on_disk_frames("unidirectional", 10.0, load_n=LOAD_N, pin_area_mm2=AREA_MM2, n_steps=4,
+                             n_nodes_side=2)
+    circ = pin_on_disk_frames("circular", 8.0, load_n=LOAD_N, pin_area_mm2=AREA_MM2, n_steps=36, n_nodes_side=2)
+    np.testing.assert_allclose(orientation_order(uni), 1.0, atol=1e-12)
+    np.testing.assert_allclose(orientation_order(rect(5.0, 5.0)), 0.0, atol=1e-12)
+    np.testing.assert_allclose(orientation_order(circ), 0.0, atol=1e-12)
+    np.testing.assert_allclose(orientation_order(rect(3.0, 7.0)), 0.4, atol=1e-12)
 
 
 def test_energy_mo_unidirectional_saturates_and_a_90_degree_switch_restores():
@@ -197,7 +240,7 @@ def test_energy_mo_circle_matches_continuous_limit():
                             n_steps=4000, n_nodes_side=2)
     v = steady_volume_per_cycle_mm3(EnergyMOLaw(q), fr, rtol=1e-12)
     kappa = q.mu * P_MPA * (diameter / 2) / q.m_mc_n_per_mm
-    ref = 2 * math.pi * q.r_w_mm * kappa / math.sqrt(1 + kappa ** 2) * AREA_MM2
+    ref = 2 * math.pi * q.r_w_mm * kappa / math.sqrt(1 + kappa ** 2) * AREA_MM2 * (1 - q.isotropic_toughening)
     assert v == pytest.approx(ref, rel=2e-3)
 
 

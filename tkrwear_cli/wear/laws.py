@@ -73,6 +73,24 @@ def principal_orientation_rad(frames: SurfaceFrames, weights: np.ndarray | None 
     return pmo
 
 
+def orientation_order(frames: SurfaceFrames, weights: np.ndarray | None = None) -> np.ndarray:
+    """Work-weighted order parameter of every node's shear directions over the cycle, in [0, 1].
+
+    ``D_i = |sum_f w_fi exp(2 j theta_fi)| / sum_f w_fi`` (dimensionless): the length of the
+    resultant of the doubled-angle work, i.e. the degree of alignment of a 2-D orientation
+    tensor built by the cycle's work. 1 for unidirectional or reciprocating sliding, 0 for a
+    square path or a circle, ``|B - A| / (A + B)`` for an A x B rectangle. ``weights`` default
+    to ``p S`` (mu cancels); nodes without work get 1 (they do not wear).
+    """
+    w = frames.ps_mpa_mm() if weights is None else np.asarray(weights, dtype=float)
+    th = frames.shear_angle_rad
+    res = np.hypot(np.sum(w * np.sin(2 * th), axis=0), np.sum(w * np.cos(2 * th), axis=0))
+    total = np.sum(w, axis=0)
+    out = np.ones_like(total)
+    np.divide(res, total, out=out, where=total > 0)
+    return np.minimum(out, 1.0)
+
+
 def cross_shear(frames: SurfaceFrames) -> np.ndarray:
     """Cross-shear ratio of every node over the cycle, seed eq. (3), dimensionless in [0, 1].
 
@@ -318,6 +336,54 @@ def seed_energy_mo_params(r_w: float = SEED_R_W, m_mc: float = SEED_M_MC, *,
 
 _DEFAULT_R_W_MM, _DEFAULT_M_MC_N_PER_MM = seed_energy_mo_params(work_unit="N m")
 
+#: Aspect ratio A/(A+B) at which Turell's rectangular-path pin-on-disk wear peaked (3 x 7 mm;
+#: ../shared/notes/literature.md), the one published datum the texture factor is fitted to.
+TURELL_PEAK_ASPECT_RATIO = 0.3
+
+#: Isotropic toughening alpha that puts the periodic rectangular-path wear peak of eqs.
+#: (11)-(16) x (1 - alpha (1 - D)) at ``TURELL_PEAK_ASPECT_RATIO`` in the small-work limit
+#: mu p (A+B) / M -> 0 (POD work per leg << M_mc); reproduced by
+#: :func:`isotropic_toughening_for_peak` (tested).
+DEFAULT_ISOTROPIC_TOUGHENING = 0.4358
+
+
+def rectangle_periodic_wear(aspect_ratio, kappa: float, isotropic_toughening: float = 0.0):
+    """Periodic energy_mo wear per cycle on an A x B rectangle, per unit area and per R_w.
+
+    Closed form of eqs. (11)-(16) (errata reading) with the texture factor: with
+    ``A = r L``, ``B = (1 - r) L``, ``kappa = MM mu p L / M``, ``a = e^{-kappa r}``,
+    ``b = e^{-kappa (1 - r)}``, ``c1^2 = (1 - b^2) / (1 - a^2 b^2)``, ``c2^2 = 1 - c1^2 a^2``:
+
+    ``V / (R_w NA) = 2 [c1 (1 - a) + c2 (1 - b)] (1 - alpha (1 - |1 - 2 r|))``  (dimensionless)
+    """
+    r = np.asarray(aspect_ratio, dtype=float)
+    a, b = np.exp(-kappa * r), np.exp(-kappa * (1 - r))
+    c1 = np.sqrt((1 - b * b) / (1 - a * a * b * b))
+    c2 = np.sqrt(1 - c1 * c1 * a * a)
+    return 2 * (c1 * (1 - a) + c2 * (1 - b)) * (1 - isotropic_toughening * (1 - np.abs(1 - 2 * r)))
+
+
+def isotropic_toughening_for_peak(peak_aspect_ratio: float = TURELL_PEAK_ASPECT_RATIO,
+                                  kappa: float = 1e-3) -> float:
+    """The alpha that puts the peak of :func:`rectangle_periodic_wear` over r in (0, 0.5] at
+    ``peak_aspect_ratio`` (bisection on alpha; the peak moves monotonically towards 0 as alpha
+    grows). ``kappa`` = MM mu p (A+B) / M of the pin-on-disk test (default: the small-work limit).
+    """
+    peak = check_value("isotropic_toughening_for_peak", "peak_aspect_ratio", peak_aspect_ratio,
+                       unit="1", lo=0.05, hi=0.5)
+    r = np.linspace(1e-4, 0.5, 20001)
+
+    def argmax(alpha):
+        return r[int(np.argmax(rectangle_periodic_wear(r, kappa, alpha)))]
+
+    lo, hi = 0.0, 1.0
+    if argmax(hi) > peak:
+        raise TkrwearError(f"isotropic_toughening_for_peak: a peak at {peak} needs alpha > 1")
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if argmax(mid) > peak else (lo, mid)
+    return 0.5 * (lo + hi)
+
 
 @dataclass(frozen=True)
 class EnergyMOParams(Validated):
@@ -325,7 +391,10 @@ class EnergyMOParams(Validated):
 
     Defaults: the seed's printed R_w = 1e-6, M_mc = 0.055 read as mm^3 and N m on a node of
     0.889^2 mm^2 (:func:`seed_energy_mo_params`), mu = 0.04 (seed 3.5.2), MM = 1 (articular;
-    the seed used MM = 0.05 on the backside, eq. 19), 3 preconditioning cycles (seed 3.5.3).
+    the seed used MM = 0.05 on the backside, eq. 19), 3 preconditioning cycles (seed 3.5.3),
+    and this project's texture factor ``isotropic_toughening`` alpha = 0.4358 (fitted to
+    Turell's peak at aspect ratio 0.3, :data:`DEFAULT_ISOTROPIC_TOUGHENING`); alpha = 0 is the
+    seed's model exactly.
     """
 
     r_w_mm: float = param(_DEFAULT_R_W_MM, unit="mm", lo=0.0, hi=1.0, lo_open=True)
@@ -333,6 +402,7 @@ class EnergyMOParams(Validated):
     mu: float = param(0.04, unit="1", lo=0.0, hi=1.0, lo_open=True)
     mode_mechanism: float = param(1.0, unit="1", lo=0.0, hi=100.0, lo_open=True)
     n_precondition: int = param(3, unit="cycles", lo=0, hi=10000, integer=True)
+    isotropic_toughening: float = param(DEFAULT_ISOTROPIC_TOUGHENING, unit="1", lo=0.0, hi=1.0)
 
     @classmethod
     def from_seed(cls, r_w: float = SEED_R_W, m_mc: float = SEED_M_MC, *, work_unit: str = "N m",
@@ -378,7 +448,19 @@ class EnergyMOLaw(WearLaw):
     * eq. (16), errata reading: ``CSA_e = exp(-(w + B_w) / M) = CSA_i exp(-w / M)``;
     * eq. (15), errata reading: ``depth = R_w [(1 - e^{-(w+B_w)/M}) - (1 - e^{-B_w/M})]
       = R_w (CSA_i - CSA_e)``  [mm];
-    * the CMO turns towards theta (the shorter way) until ``|sin(theta - CMO)| = CSA_e``.
+    * the CMO turns towards theta (the shorter way) until ``|sin(theta - CMO)| = CSA_e``;
+    * beyond the seed, the depth is multiplied by the texture factor
+      ``T = 1 - alpha (1 - D)`` (alpha = ``isotropic_toughening``, D =
+      :func:`orientation_order` of the node's cycle, both dimensionless): a node whose
+      cycle keeps its texture isotropic (D = 0: square path, circle) wears ``1 - alpha`` as much
+      per turn of the CMO as one whose cycle aligns the chains (D = 1), whose lamellae are
+      then torn across by the cross-shear (Wang's strain-hardening / transverse-weakening
+      reading of Turell's data). With T = 1 (alpha = 0) the periodic wear on rectangles of
+      fixed perimeter is symmetric in A <-> B and peaks at the square, A/(A+B) = 0.5; alpha
+      > 0 moves the peak below 0.5 (docs/wear.md). D is the cycle's own (the texture is
+      taken as settled within an interval: its time scale is the cycle, the intervals are
+      10^5 cycles), so the factor is constant per node over a cycle and the step stays
+      exact for any split of a constant-direction interval.
 
     Units (errata item 4): w and M = ``m_mc_n_per_mm`` are work densities (N/mm), R_w =
     ``r_w_mm`` a depth (mm), so the nodal depth does not depend on the nodal area and the
@@ -400,6 +482,7 @@ class EnergyMOLaw(WearLaw):
         q = self.params
         w = q.mode_mechanism * q.mu * frames.ps_mpa_mm()
         decay = np.exp(-w / q.m_mc_n_per_mm)
+        texture = 1.0 - q.isotropic_toughening * (1.0 - orientation_order(frames, w))
         theta = frames.shear_angle_rad
         phi = np.array(cmo_rad, dtype=float)
         depth = np.zeros(frames.n_nodes)
@@ -409,7 +492,7 @@ class EnergyMOLaw(WearLaw):
             csa_i = np.abs(np.sin(delta))
             csa_e = csa_i * decay[f]
             if count_wear:
-                depth += q.r_w_mm * (csa_i - csa_e)
+                depth += q.r_w_mm * texture * (csa_i - csa_e)
             turned = theta[f] - np.sign(delta) * np.arcsin(np.minimum(csa_e, 1.0))
             phi = np.where(w[f] > 0, turned, phi)
         return depth, np.mod(phi, np.pi)
