@@ -38,6 +38,25 @@ def test_identify_k_mean_matches_measured_within_tolerance(run):
     assert s["k_backside_mean"] is None  # the fast path has no backside
 
 
+def test_identify_k_implant_chains_in_worker_processes_equal_the_serial_run(run, tmp_path):
+    """--jobs 2 runs the implants' chains in two spawned processes: the same k table as --jobs 1."""
+    lines = [l for l in DATA.read_text().splitlines()]
+    head = [l for l in lines if l.startswith("#")] + [next(l for l in lines if l.startswith("surface"))]
+    body = [l for l in lines if not l.startswith("#") and l.split(",")[0] == "articular"
+            and l.split(",")[1] in ("1", "2") and float(l.split(",")[3]) <= 1.0]
+    csv = tmp_path / "two.csv"
+    csv.write_text("\n".join(head + body) + "\n")
+    out = {}
+    for jobs in (1, 2):
+        res = tk("identify-k", "--run", run, "--measured", csv, "--implant", "all", "--jobs", str(jobs))
+        s = json.loads((run / "identify-k/summary.json").read_text())
+        assert s["jobs"] == jobs
+        out[jobs] = [(r["implant"], r["interval_start_mc"], r["k_mm3_per_nm"]) for r in s["rows"]]
+    assert "2 worker processes" in res.stdout
+    assert [o[:2] for o in out[1]] == [("1", 0.0), ("1", 0.5), ("2", 0.0), ("2", 0.5)]
+    assert out[2] == out[1]
+
+
 def test_predict_energy_mo_volumes_and_accounting(run):
     tk("predict", "--run", run, "--measured", DATA, "--set", "wear.total_mc=3.0")
     s = json.loads((run / "predict/summary.json").read_text())

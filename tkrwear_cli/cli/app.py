@@ -43,11 +43,13 @@ def simulate(run: Path = RUN, set_: Optional[list[str]] = SET):
 def identify_k(run: Path = RUN,
                measured: Path = typer.Option(..., "--measured", help="measured interval wear (docs/data.md)"),
                implant: str = typer.Option("all", "--implant", help="N, mean or all"),
+               jobs: Optional[int] = typer.Option(None, "--jobs", help="worker processes for the implants "
+                                                  "(default: one per available core)"),
                set_: Optional[list[str]] = SET):
     """Archard factors k_A, k_B per implant and interval, iterated with the geometry update (seed Fig. 20)."""
     from tkrwear_cli.stages.identify_k import run_identify_k
 
-    run_identify_k(run, measured, implant, set_ or [])
+    run_identify_k(run, measured, implant, set_ or [], jobs=jobs)
 
 
 @app.command()

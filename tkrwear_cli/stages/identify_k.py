@@ -45,95 +45,172 @@ def _targets(measured, implant: str) -> dict:
     return {implant: rows[implant]}
 
 
-def run_identify_k(run_dir: Path, measured_csv: Path, implant: str = "all", overrides=None, progress=print) -> dict:
-    from tkrwear_cli.io.measured import read_measured
-    from tkrwear_cli.stages.knee import knee_fields, unworn_from_simulate
-    from tkrwear_cli.stages.plots import series_plot
+def _implant_chain(cfg, run_dir: Path, imp: str, by_surface: dict, unworn: dict, tmp: Path, progress) -> list[dict]:
+    """One implant's intervals: fields on the current insert, k per surface, geometry update.
+
+    The first interval uses ``unworn`` (fields, meta and gait state of the unworn insert);
+    every worn insert continues from the previous one's gait state. Writes the worn meshes
+    ``tmp/worn_<implant>_<j>.msh`` and returns the k rows.
+    """
+    from tkrwear_cli.stages.knee import knee_fields
     from tkrwear_cli.wear.evolution import SURFACE_TAGS, surface_frames, wall_nodes
     from tkrwear_cli.wear.geometry_update import (
         read_tagged_msh, surface_normals, volume_lost_mm3, worn_mesh, write_worn_msh,
     )
     from tkrwear_cli.wear.identify import identify_k
 
+    t0 = time.perf_counter()
+    base = read_tagged_msh(run_dir / "mesh" / MESH_FILE)
+    tri_all = np.concatenate([base.triangles(*t) for t in SURFACE_TAGS.values()])
+    surf_nodes = np.unique(tri_all)
+    fixed = wall_nodes(base)
+    points = base.points.copy()
+    msh = run_dir / "mesh" / MESH_FILE
+    rows, k_last = [], {}
+    chain = {"state": unworn.get("state")}
+    intervals = sorted({(a, b) for r in by_surface.values() for a, b, _ in r})
+    for j, (a, b) in enumerate(intervals):
+        if j == 0:
+            fields = unworn["fields"]
+        else:
+            fields, _, _ = knee_fields(cfg, msh, chain=chain, progress=progress, progress_every=10)
+        normals = surface_normals(points, tri_all, base.tets)[surf_nodes]
+        depth_total = np.zeros(len(points))
+        for surface, f in fields.items():
+            target = next((v for aa, bb, v in by_surface.get(surface, []) if (aa, bb) == (a, b)), None)
+            if target is None:
+                continue
+            frames = surface_frames(f)
+            ids = np.asarray(f["node_ids"])
+            ps = frames.ps_mpa_mm().sum(axis=0)  # MPa mm per cycle
+            cycles = (b - a) * 1e6
+
+            def depth_of(k):
+                d = np.zeros(len(points))
+                d[ids] = k / 1000.0 * ps * cycles  # k in mm^3/(N m) -> mm^3/(N mm)
+                return d
+
+            def predicted(k):
+                return volume_lost_mm3(points, worn_mesh(points, base.tets, surf_nodes,
+                                                         depth_of(k)[surf_nodes], normals, fixed), base.tets)
+
+            # the seed's start (2e-7) for the first interval, the last k afterwards; where the
+            # closed form of eq. (10) is over 10x away (the backside: ~1e-10), start from it,
+            # since 10 % steps from 2e-7 would need ~65 iterations
+            k_eq10 = 1000.0 * target / (np.sum(ps * frames.nodal_area_mm2) * cycles)
+            k0 = k_last.get(surface, cfg.wear.k_start_mm3_per_nm)
+            if not 0.1 < k0 / k_eq10 < 10.0:
+                k0 = k_eq10
+            k, vol, hist = identify_k(predicted, target, k0, cfg.wear.k_tolerance)
+            k_last[surface] = k
+            d = depth_of(k)
+            depth_total += d
+            rows.append({"implant": imp, "surface": surface, "interval_start_mc": a, "interval_end_mc": b,
+                         "measured_mm3": target, "predicted_mm3": vol, "k_mm3_per_nm": k,
+                         "k_iterations": len(hist), "max_wear_depth_mm": float(d.max()),
+                         "sum_pSA_n_mm_per_cycle": float(np.sum(ps * frames.nodal_area_mm2))})
+            progress(f"  implant {imp} {surface} {a:.1f}-{b:.1f} Mc: k = {k:.3e} mm^3/(N m) "
+                     f"({len(hist)} iterations, {vol:.3f} vs {target:.3f} mm^3, {time.perf_counter() - t0:.0f} s)")
+        points = worn_mesh(points, base.tets, surf_nodes, depth_total[surf_nodes], normals, fixed)
+        msh = write_worn_msh(run_dir / "mesh" / MESH_FILE, points, tmp / f"worn_{imp}_{j + 1:02d}.msh")
+    return rows
+
+
+def _print_prefixed(prefix: str):
+    def out(msg):
+        print(f"{prefix}{msg}", flush=True)
+    return out
+
+
+def _chain_worker(args) -> list[dict]:
+    """Process-pool entry: one implant's chain in a fresh serial process (see ``jobs``)."""
+    cfg, run_dir, imp, by_surface, unworn, tmp = args
+    return _implant_chain(cfg, run_dir, imp, by_surface, unworn, tmp, _print_prefixed(f"[implant {imp}] "))
+
+
+def default_jobs(n_chains: int) -> int:
+    """Worker processes for ``n_chains`` independent chains: one per available core, at most n."""
+    import os
+
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(n_chains, cores))
+
+
+def run_chains(cfg, run_dir: Path, targets: dict, unworn: dict, tmp: Path, jobs: int, progress) -> list[dict]:
+    """Every implant's chain, serially (``jobs`` = 1) or in ``jobs`` spawned serial processes.
+
+    The chains are independent once the unworn interval is known, so they run side by side,
+    one core each (a single serial process uses 1 core; the FE gait's MPI speed-up on 2 ranks
+    is 1.3-1.5x, the chains' is close to the core count). Each worker is a fresh interpreter
+    (``spawn``) with one thread per BLAS, outside any MPI launcher; rows come back in implant
+    order, so the result does not depend on ``jobs``.
+    """
+    import os
+
+    from mpi4py import MPI
+
+    items = [(cfg, run_dir, imp, by, unworn, tmp) for imp, by in targets.items()]
+    if jobs <= 1 or len(items) <= 1 or MPI.COMM_WORLD.size > 1:
+        return [r for it in items for r in _implant_chain(*it, progress)]
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    saved = dict(os.environ)
+    for k in list(os.environ):
+        if k.startswith(("PMI_", "PMIX_", "HYDRA_", "MPIR_", "OMPI_")):
+            del os.environ[k]
+    os.environ.update(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    progress(f"identify-k: {len(items)} implants in {jobs} worker processes")
+    try:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            results = list(pool.map(_chain_worker, items))
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+    return [r for rows in results for r in rows]
+
+
+def run_identify_k(run_dir: Path, measured_csv: Path, implant: str = "all", overrides=None, progress=print,
+                   jobs: int | None = None) -> dict:
+    """Run the stage (see the module docstring); ``jobs`` worker processes for the implants
+    (default: one per available core, :func:`default_jobs`)."""
+    from tkrwear_cli.io.measured import read_measured
+    from tkrwear_cli.stages.knee import knee_fields, unworn_from_simulate
+    from tkrwear_cli.stages.plots import series_plot
+
     run_dir, measured_csv = Path(run_dir), Path(measured_csv)
     man = read_manifest(run_dir, "mesh")
     read_manifest(run_dir, "simulate")
     if not measured_csv.is_file():
         raise TkrwearError(f"{measured_csv}: measured-data file not found")
+    if jobs is not None and jobs < 1:
+        raise TkrwearError(f"--jobs {jobs}: expected a positive number of worker processes")
     cfg = effective_config(run_dir, overrides or [])
     measured = read_measured(measured_csv)
     targets = _targets(measured, implant)
-    base = read_tagged_msh(run_dir / "mesh" / MESH_FILE)
-    tri_all = np.concatenate([base.triangles(*t) for t in SURFACE_TAGS.values()])
-    surf_nodes = np.unique(tri_all)
-    fixed = wall_nodes(base)
+    jobs = default_jobs(len(targets)) if jobs is None else jobs
     t0 = time.perf_counter()
-    rows = []
-    meta = {}
     unworn = {}  # the first interval's fields and gait state: the same unworn insert for every implant
     cached = unworn_from_simulate(run_dir, cfg)
     if cached is not None:
         unworn.update(fields=cached[0], meta=cached[1], state=cached[2])
         progress("identify-k: unworn interval from the simulate stage (same gait configuration)")
+    else:
+        chain: dict = {}
+        fields, _, meta0 = knee_fields(cfg, run_dir / "mesh" / MESH_FILE, chain=chain, progress=progress,
+                                       progress_every=10)
+        unworn.update(fields=fields, meta=meta0, state=chain.get("state"))
+    meta = unworn["meta"]
     with building(run_dir, "identify-k") as tmp:
-        for imp, by_surface in targets.items():
-            points = base.points.copy()
-            msh = run_dir / "mesh" / MESH_FILE
-            k_last = {}
-            chain = {}  # each implant's worn inserts continue from the last interval's gait state
-            intervals = sorted({(a, b) for r in by_surface.values() for a, b, _ in r})
-            for j, (a, b) in enumerate(intervals):
-                if j == 0 and unworn:
-                    fields, meta = unworn["fields"], unworn["meta"]
-                    chain["state"] = unworn["state"]
-                else:
-                    fields, _, meta = knee_fields(cfg, msh, chain=chain, progress=progress, progress_every=10)
-                    if j == 0:
-                        unworn.update(fields=fields, meta=meta, state=chain.get("state"))
-                normals = surface_normals(points, tri_all, base.tets)[surf_nodes]
-                depth_total = np.zeros(len(points))
-                for surface, f in fields.items():
-                    target = next((v for aa, bb, v in by_surface.get(surface, []) if (aa, bb) == (a, b)), None)
-                    if target is None:
-                        continue
-                    frames = surface_frames(f)
-                    ids = np.asarray(f["node_ids"])
-                    ps = frames.ps_mpa_mm().sum(axis=0)  # MPa mm per cycle
-                    cycles = (b - a) * 1e6
-
-                    def depth_of(k):
-                        d = np.zeros(len(points))
-                        d[ids] = k / 1000.0 * ps * cycles  # k in mm^3/(N m) -> mm^3/(N mm)
-                        return d
-
-                    def predicted(k):
-                        return volume_lost_mm3(points, worn_mesh(points, base.tets, surf_nodes,
-                                                                 depth_of(k)[surf_nodes], normals, fixed), base.tets)
-
-                    # the seed's start (2e-7) for the first interval, the last k afterwards; where the
-                    # closed form of eq. (10) is over 10x away (the backside: ~1e-10), start from it,
-                    # since 10 % steps from 2e-7 would need ~65 iterations
-                    k_eq10 = 1000.0 * target / (np.sum(ps * frames.nodal_area_mm2) * cycles)
-                    k0 = k_last.get(surface, cfg.wear.k_start_mm3_per_nm)
-                    if not 0.1 < k0 / k_eq10 < 10.0:
-                        k0 = k_eq10
-                    k, vol, hist = identify_k(predicted, target, k0, cfg.wear.k_tolerance)
-                    k_last[surface] = k
-                    d = depth_of(k)
-                    depth_total += d
-                    rows.append({"implant": imp, "surface": surface, "interval_start_mc": a, "interval_end_mc": b,
-                                 "measured_mm3": target, "predicted_mm3": vol, "k_mm3_per_nm": k,
-                                 "k_iterations": len(hist), "max_wear_depth_mm": float(d.max()),
-                                 "sum_pSA_n_mm_per_cycle": float(np.sum(ps * frames.nodal_area_mm2))})
-                    progress(f"  implant {imp} {surface} {a:.1f}-{b:.1f} Mc: k = {k:.3e} mm^3/(N m) "
-                             f"({len(hist)} iterations, {vol:.3f} vs {target:.3f} mm^3, {time.perf_counter() - t0:.0f} s)")
-                points = worn_mesh(points, base.tets, surf_nodes, depth_total[surf_nodes], normals, fixed)
-                msh = write_worn_msh(run_dir / "mesh" / MESH_FILE, points, tmp / f"worn_{imp}_{j + 1:02d}.msh")
+        rows = run_chains(cfg, run_dir, targets, unworn, tmp, jobs, progress)
         with open(tmp / "k_table.csv", "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(rows[0]))
             w.writeheader()
             w.writerows(rows)
-        summary = {"status": "complete", "implants": list(targets), "contact_model": meta.get("contact_model"),
+        summary = {"status": "complete", "implants": list(targets), "jobs": jobs, "contact_model": meta.get("contact_model"),
                    "material": cfg.material.name, "backside": meta.get("backside", "simulated"),
                    "approximate_loading": bool(meta.get("approximate_loading", True)), "rows": rows}
         for surface in ("articular", "backside"):
