@@ -26,10 +26,15 @@ $BIN/tkrwear mesh configs/designs/amk_dovetail.toml --run "$RUN" --set 'mesh.lev
   --set "$MAT" --set gait.n_frames=$FRAMES --set wear.update_mc=$UPD
 echo "== 2/5 simulate (ISO 14243-3 cycles until the backside micromotion settles)"
 $BIN/tkrwear simulate --run "$RUN"
-echo "== 3/5 identify-k (mean of the six implants, 0.5 Mc intervals)"
-$BIN/tkrwear identify-k --run "$RUN" --measured $DATA --implant mean
-echo "== 4/5 predict (energy_mo, geometry updates to 3 Mc, creep)"
-$BIN/tkrwear predict --run "$RUN" --measured $DATA
+# identify-k and predict (energy_mo) both read only mesh + simulate, so they run side by side,
+# one core each; their lines are prefixed.
+echo "== 3/5 identify-k (mean of the six implants, 0.5 Mc intervals)  |  4/5 predict (energy_mo, geometry updates to 3 Mc, creep)"
+$BIN/tkrwear identify-k --run "$RUN" --measured $DATA --implant mean 2>&1 | sed -u 's/^/[identify-k] /' &
+IK=$!
+$BIN/tkrwear predict --run "$RUN" --measured $DATA 2>&1 | sed -u 's/^/[predict] /' &
+PR=$!
+wait $IK || { echo "identify-k failed" >&2; exit 1; }
+wait $PR || { echo "predict failed" >&2; exit 1; }
 echo "== 5/5 diagnose (residual, candidate effects, error before/after)"
 $BIN/tkrwear diagnose --run "$RUN" --measured $DATA
 echo

@@ -71,9 +71,9 @@ def _implant_chain(cfg, run_dir: Path, imp: str, by_surface: dict, unworn: dict,
     intervals = sorted({(a, b) for r in by_surface.values() for a, b, _ in r})
     for j, (a, b) in enumerate(intervals):
         if j == 0:
-            fields = unworn["fields"]
+            fields, gait = unworn["fields"], {"cycles_run": unworn["meta"].get("cycles_run"), "wall_s": 0.0}
         else:
-            fields, _, _ = knee_fields(cfg, msh, chain=chain, progress=progress, progress_every=10)
+            fields, _, gait = knee_fields(cfg, msh, chain=chain, progress=progress, progress_every=10)
         normals = surface_normals(points, tri_all, base.tets)[surf_nodes]
         depth_total = np.zeros(len(points))
         for surface, f in fields.items():
@@ -108,7 +108,8 @@ def _implant_chain(cfg, run_dir: Path, imp: str, by_surface: dict, unworn: dict,
             rows.append({"implant": imp, "surface": surface, "interval_start_mc": a, "interval_end_mc": b,
                          "measured_mm3": target, "predicted_mm3": vol, "k_mm3_per_nm": k,
                          "k_iterations": len(hist), "max_wear_depth_mm": float(d.max()),
-                         "sum_pSA_n_mm_per_cycle": float(np.sum(ps * frames.nodal_area_mm2))})
+                         "sum_pSA_n_mm_per_cycle": float(np.sum(ps * frames.nodal_area_mm2)),
+                         "gait_cycles": gait.get("cycles_run"), "gait_wall_s": round(float(gait["wall_s"]), 1)})
             progress(f"  implant {imp} {surface} {a:.1f}-{b:.1f} Mc: k = {k:.3e} mm^3/(N m) "
                      f"({len(hist)} iterations, {vol:.3f} vs {target:.3f} mm^3, {time.perf_counter() - t0:.0f} s)")
         points = worn_mesh(points, base.tets, surf_nodes, depth_total[surf_nodes], normals, fixed)
