@@ -29,21 +29,7 @@ import numpy as np
 from _common import OUT, machine_note, write_tables
 from knee_micromotion import measured_rows, run_case
 
-
-def spread_error(ap_medial_um, ap_lateral_um, meas) -> float:
-    """J = sum over the condyles of ((model - mean) / spread)^2, dimensionless."""
-    return sum(((a - float(meas[f"ap_{s}_um"])) / float(meas[f"ap_{s}_spread_um"])) ** 2
-               for s, a in (("medial", ap_medial_um), ("lateral", ap_lateral_um)))
-
-
-def identify_clearance(clearance_mm, medial_um, lateral_um, meas, step_mm: float = 0.005) -> float:
-    """Clearance (mm) minimising :func:`spread_error` on the piecewise-linear sweep, to ``step_mm``."""
-    c = np.asarray(clearance_mm, float)
-    order = np.argsort(c)
-    c, m, l = c[order], np.asarray(medial_um, float)[order], np.asarray(lateral_um, float)[order]
-    grid = np.arange(c[0], c[-1] + 0.5 * step_mm, step_mm)
-    j = [spread_error(np.interp(g, c, m), np.interp(g, c, l), meas) for g in grid]
-    return float(np.round(grid[int(np.argmin(j))], 6))
+from tkrwear_cli.loop.lock_play import identify_clearance, spread_error
 
 
 def main():
@@ -56,7 +42,8 @@ def main():
     c = [float(r["pin_clearance_mm"]) for r in sweep]
     med = [float(r["ap_max_medial_um"]) for r in sweep]
     lat = [float(r["ap_max_lateral_um"]) for r in sweep]
-    c_id = identify_clearance(c, med, lat, meas)
+    target = {s: (float(meas[f"ap_{s}_um"]), float(meas[f"ap_{s}_spread_um"])) for s in ("medial", "lateral")}
+    c_id = identify_clearance(c, med, lat, target)
     before = next(r for r in sweep if float(r["pin_clearance_mm"]) == 0.0)
     after = run_case("j2", "cocr_polished", c_id, 0.0, size_mm=size_mm)
     rows = []
@@ -72,7 +59,7 @@ def main():
             row[f"error_{s}_spreads"] = round((a - mu) / sd, 3)
             row[f"inside_spread_{s}"] = bool(abs(a - mu) <= sd)
         row["medial_gt_lateral"] = bool(am > al)
-        row["J"] = round(spread_error(am, al, meas), 4)
+        row["J"] = round(spread_error({"medial": am, "lateral": al}, target), 4)
         row["rms_error_um"] = round(float(np.sqrt(((am - float(meas["ap_medial_um"])) ** 2
                                                    + (al - float(meas["ap_lateral_um"])) ** 2) / 2)), 1)
         row["ml_range_um"], row["ie_range_deg"] = round(ml, 2), round(ie, 4)
