@@ -32,3 +32,50 @@ def test_two_ranks_match_serial(tmp_path):
     fa, fb = np.load(serial / "simulate/fields_contact.npz"), np.load(parallel / "simulate/fields_contact.npz")
     assert np.array_equal(fa["node_ids"], fb["node_ids"])
     assert np.allclose(fa["pressure_mpa"], fb["pressure_mpa"], rtol=1e-6, atol=1e-8)
+
+
+@pytest.mark.serial
+def test_knee_gait_stage_on_two_ranks_matches_serial(tmp_path):
+    """`mpirun -n 2 tkrwear simulate` on a knee: the J2 gait distributed, rank 0 writes the same fields."""
+    from conftest import ROOT
+
+    env = env_for_subprocess()
+    serial, parallel = tmp_path / "serial", tmp_path / "parallel"
+    subprocess.run([TKRWEAR, "mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", serial, "--set",
+                    "mesh.size_contact_mm=2.5", "--set", "gait.n_frames=12", "--set",
+                    "gait.max_preconditioning_cycles=2"], check=True, env=env, capture_output=True)
+    shutil.copytree(serial, parallel)
+    subprocess.run([TKRWEAR, "simulate", "--run", serial], check=True, env=env, capture_output=True)
+    res = subprocess.run([MPIRUN, "-n", "2", TKRWEAR, "simulate", "--run", parallel], env=env,
+                         capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stderr[-3000:]
+    a = json.loads((serial / "simulate/summary.json").read_text())
+    b = json.loads((parallel / "simulate/summary.json").read_text())
+    assert (a["mpi_ranks"], b["mpi_ranks"]) == (1, 2)
+    for k in ("ap_micromotion_medial_um", "ap_micromotion_lateral_um", "cumulative_backside_max_um",
+              "cumulative_backside_mean_um", "max_force_residual_n"):
+        assert b[k] == pytest.approx(a[k], rel=1e-6, abs=1e-9), k
+    for surface in ("articular", "backside"):
+        fa = np.load(serial / f"simulate/fields_{surface}.npz")
+        fb = np.load(parallel / f"simulate/fields_{surface}.npz")
+        assert np.array_equal(fa["node_ids"], fb["node_ids"])
+        assert np.allclose(fb["pressure_mpa"], fa["pressure_mpa"], rtol=1e-6, atol=1e-6)
+        assert np.allclose(fb["slip_mm"], fa["slip_mm"], rtol=1e-5, atol=1e-9)
+    # the gait state holds per-rank arrays: written for a serial run only (identify-k then recomputes)
+    assert (serial / "simulate/gait_state.pkl").is_file() and not (parallel / "simulate/gait_state.pkl").exists()
+    assert not (parallel / "simulate.partial").exists()
+
+
+@pytest.mark.serial
+def test_rigid_knee_fast_path_is_refused_under_mpirun(tmp_path):
+    from conftest import ROOT
+
+    env = env_for_subprocess()
+    r = tmp_path / "rigid"
+    subprocess.run([TKRWEAR, "mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", r, "--set",
+                    'mesh.level="low"', "--set", 'material.name="rigid_j2rb"', "--set", "gait.n_frames=12"],
+                   check=True, env=env, capture_output=True)
+    res = subprocess.run([MPIRUN, "-n", "2", TKRWEAR, "simulate", "--run", r], env=env, capture_output=True,
+                         text=True, timeout=300)
+    assert res.returncode != 0 and "without mpirun" in res.stderr
+    assert not (r / "simulate").exists()

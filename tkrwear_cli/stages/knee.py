@@ -46,13 +46,18 @@ def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict
                      f"AP med/lat {rec.ap_micromotion_medial_um:6.1f}/{rec.ap_micromotion_lateral_um:6.1f} um  "
                      f"Newton {rec.newton_iterations:2d}  {rec.wall_s:5.1f} s")
 
+    from mpi4py import MPI
+
     t0 = time.perf_counter()
-    res = run_knee_gait(cfg, msh_path, progress=report, checkpoint=checkpoint,
+    rank = MPI.COMM_WORLD.rank
+    res = run_knee_gait(cfg, msh_path, progress=report if rank == 0 else None, checkpoint=checkpoint,
                         warm_start=None if chain is None else chain.get("state"))
     if res.error is not None:
         raise res.error
     if chain is not None:
-        chain["state"] = res.final_state
+        chain["state"] = res.final_state  # this rank's part
+    if rank != 0:  # the fields are gathered on rank 0
+        return None, [], {"wall_s": time.perf_counter() - t0}
     last = res.cycles[-1]
     rows = []
     f_art = res.fields["articular"]
@@ -89,9 +94,13 @@ def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict
     return fields, rows, {**meta, "wall_s": time.perf_counter() - t0}
 
 
-def write_gait_state(folder: Path, chain: dict) -> Path | None:
-    """``folder/gait_state.pkl`` from a ``knee_fields`` chain (FE only), for identify-k and predict."""
-    if not chain or chain.get("state") is None:
+def write_gait_state(folder: Path, chain: dict, ranks: int = 1) -> Path | None:
+    """``folder/gait_state.pkl`` from a ``knee_fields`` chain (FE only), for identify-k and predict.
+
+    Only for a serial run (``ranks == 1``): the state holds each rank's own part of the arrays,
+    and the wear stages run serially.
+    """
+    if not chain or chain.get("state") is None or ranks != 1:
         return None
     from tkrwear_cli.io.atomic import atomic_path
 

@@ -189,10 +189,36 @@ def _write_fields(folder: Path, surface: str, fields: dict, cfg: RunConfig, meta
 
 
 def _run_knee_stage(run_dir: Path, man: dict, cfg, overrides: list[str], progress) -> dict:
-    """Knee: one gait cycle of contact fields per surface, summary, plots, manifest."""
+    """Knee: one gait cycle of contact fields per surface, summary, plots, manifest.
+
+    Under ``mpirun -n N`` the FE gait is distributed over the ranks (each keeps its own
+    checkpoint file); rank 0 gathers the fields and alone writes the stage folder. The
+    rigid-body fast path is serial and refused under mpirun.
+    """
+    from mpi4py import MPI
+
     from tkrwear_cli.stages.knee import knee_fields
 
+    comm = MPI.COMM_WORLD
+    if comm.size > 1 and cfg.material.is_rigid:
+        raise TkrwearError(f"{run_dir / 'mesh' / CONFIG_FILE}: material.name = {cfg.material.name!r} is the serial "
+                           f"rigid-body fast path: run `tkrwear simulate` without mpirun")
     ck = None if cfg.material.is_rigid else _gait_checkpoint(run_dir, man, cfg)
+    if comm.rank != 0:
+        try:
+            knee_fields(cfg, run_dir / "mesh" / MESH_FILE, checkpoint=ck, chain={})
+        finally:
+            comm.barrier()
+        return {}
+    try:
+        return _knee_stage_rank0(run_dir, man, cfg, overrides, progress, ck, comm.size)
+    finally:
+        comm.barrier()
+
+
+def _knee_stage_rank0(run_dir, man, cfg, overrides, progress, ck, ranks: int) -> dict:
+    from tkrwear_cli.stages.knee import knee_fields
+
     with building(run_dir, "simulate") as tmp:
         t0 = time.perf_counter()
         progress(f"simulate: knee '{cfg.name}', {cfg.material.name}, {cfg.gait.n_frames} frames of {cfg.gait.waveform}")
@@ -209,6 +235,7 @@ def _run_knee_stage(run_dir: Path, man: dict, cfg, overrides: list[str], progres
         for surface, f in fields.items():
             _write_fields(tmp, surface, {k: v for k, v in f.items() if not isinstance(v, str)}, None, meta)
         summary = {"status": "complete", "material": cfg.material.name, "contact_model": meta.get("contact_model"),
+                   "mpi_ranks": ranks,
                    "design": cfg.name, "lock": cfg.lock.kind, "tray_finish": cfg.contact.tray_finish,
                    "surfaces": sorted(fields), "approximate_loading": bool(meta.get("approximate_loading", True)),
                    **{k: v for k, v in meta.items() if k not in ("contact_model",)},
@@ -216,7 +243,7 @@ def _run_knee_stage(run_dir: Path, man: dict, cfg, overrides: list[str], progres
         from tkrwear_cli.stages.knee import write_gait_state
         from tkrwear_cli.stages.plots import knee_simulate_plots
 
-        write_gait_state(tmp, chain)
+        write_gait_state(tmp, chain, ranks)
 
         summary["plots"] = knee_simulate_plots(fields, frames, tmp)
         write_json(tmp / SUMMARY, summary)
