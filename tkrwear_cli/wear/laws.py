@@ -38,6 +38,11 @@ from tkrwear_cli.wear.frames import NMM_PER_NM, SurfaceFrames
 _ISOTROPIC_RTOL = 1e-9
 
 
+def _doubled_angle_resultant(w: np.ndarray, th: np.ndarray):
+    """(sum_f w sin 2 theta, sum_f w cos 2 theta, sum_f w) per node, frames along axis 0."""
+    return np.sum(w * np.sin(2 * th), axis=0), np.sum(w * np.cos(2 * th), axis=0), np.sum(w, axis=0)
+
+
 def principal_orientation_rad(frames: SurfaceFrames, weights: np.ndarray | None = None) -> np.ndarray:
     """Work-weighted mean shear direction of every node over the cycle, in [0, pi) (rad).
 
@@ -52,13 +57,11 @@ def principal_orientation_rad(frames: SurfaceFrames, weights: np.ndarray | None 
     """
     w = frames.ps_mpa_mm() if weights is None else np.asarray(weights, dtype=float)
     th = frames.shear_angle_rad
-    sx = np.sum(w * np.sin(2 * th), axis=0)
-    cx = np.sum(w * np.cos(2 * th), axis=0)
+    sx, cx, total = _doubled_angle_resultant(w, th)
     pmo = np.mod(0.5 * np.arctan2(sx, cx), np.pi)
     # Isotropic work (square path, circle): the mean direction is undefined. Take the frame
     # direction with the least cross-shear work sum_f w |sin(theta_f - phi)|; that sum is
     # concave in phi between data directions, so this is its global minimum.
-    total = np.sum(w, axis=0)
     tie = (total > 0) & (np.hypot(sx, cx) <= _ISOTROPIC_RTOL * total)
     if np.any(tie):
         wt, tt = w[:, tie], th[:, tie]
@@ -83,11 +86,9 @@ def orientation_order(frames: SurfaceFrames, weights: np.ndarray | None = None) 
     to ``p S`` (mu cancels); nodes without work get 1 (they do not wear).
     """
     w = frames.ps_mpa_mm() if weights is None else np.asarray(weights, dtype=float)
-    th = frames.shear_angle_rad
-    res = np.hypot(np.sum(w * np.sin(2 * th), axis=0), np.sum(w * np.cos(2 * th), axis=0))
-    total = np.sum(w, axis=0)
+    sx, cx, total = _doubled_angle_resultant(w, frames.shear_angle_rad)
     out = np.ones_like(total)
-    np.divide(res, total, out=out, where=total > 0)
+    np.divide(np.hypot(sx, cx), total, out=out, where=total > 0)
     return np.minimum(out, 1.0)
 
 
