@@ -7,7 +7,7 @@ and tabulates k_A and k_B per implant and interval with their mean and SD beside
 Tables 10-11, and the wall time of each stage.
 
 Assumptions: AMK dimensions (docs/geometry.md), ISO 14243-3 beyond 14 % of the cycle
-(docs/loading.md). Writes benchmarks/out/identify_k_all.{csv,md}. Usage:
+(docs/loading.md). Writes benchmarks/out/identify_k_all.{csv,md} and the two k plots. Usage:
 ``python identify_k_all.py [RUN_DIR]``: with RUN_DIR (a finished run of the same three
 commands) it only tabulates that run.
 """
@@ -71,6 +71,9 @@ def main(run_dir: Path | None):
         "interval is simulate's own cycle",
         "assumptions: AMK dimensions (docs/geometry.md), ISO 14243-3 beyond 14 % (docs/loading.md)",
     ]
+    for surface in ("articular", "backside"):
+        shutil.copyfile(run_dir / "identify-k" / f"k_{surface}.png", OUT / f"identify_k_all_k_{surface}.png")
+    comments.append("plots: identify_k_all_k_articular.png, identify_k_all_k_backside.png (k per interval and implant)")
     write_tables("identify_k_all", "identify-k, all six AMK implants, J2 at mesh level low", rows, comments)
 
 
