@@ -156,3 +156,78 @@ def test_cli_measured_bad_input(run, tmp_path, case, needle):
 def test_knee_intervals_refuse_zero_volume():
     with pytest.raises(TkrwearError, match="> 0"):
         KneeIntervals([0.0], [0.5], [0.0])
+
+
+# ---------------------------------------------------------------- Kang (eq. 5)
+
+KANG_TRUE = dict(ln_k0=-12.0, cs_exponent=0.35, pressure_coeff_per_mpa=0.1)
+
+
+def kang_targets(params, loads=(200.0, 300.0, 150.0, 250.0)):
+    from tkrwear_cli.wear.laws import KangLaw
+    from tkrwear_cli.wear.pin_on_disk import PinOnDiskPath
+
+    conds = [("rectangular", 10.0, 1.0), ("rectangular", 10.0, 4.0), ("rectangular", 5.0, 5.0), ("circular", 8.0, 0.0)]
+    law = KangLaw(params)
+    out = []
+    for (p, a, b), load in zip(conds, loads):
+        path = PinOnDiskPath(path=p, a_mm=a, b_mm=b, load_n=load, pin_area_mm2=50.0)
+        fr = path.frames()
+        out.append((path, fr.volume_mm3(law.cycle_depth(fr)[0])))
+    return out
+
+
+def test_calibrate_kang_recovers_its_coefficients_exactly_on_flat_pins():
+    from tkrwear_cli.wear.calibration import calibrate_kang
+    from tkrwear_cli.wear.laws import KangParams
+
+    fit = calibrate_kang(kang_targets(KangParams(**KANG_TRUE)))
+    assert fit.fitted == ("ln_k0", "cs_exponent", "pressure_coeff_per_mpa")
+    for k, v in KANG_TRUE.items():
+        assert getattr(fit.params, k) == pytest.approx(v, rel=1e-10)
+    np.testing.assert_allclose(fit.predicted_mm3, fit.measured_mm3, rtol=1e-12)
+    # one pressure: c is not determined and is held at the printed 0.29 /MPa; ln_k0 absorbs the difference
+    fit1 = calibrate_kang(kang_targets(KangParams(**KANG_TRUE), loads=(200.0,) * 4))
+    assert fit1.fitted == ("ln_k0", "cs_exponent")
+    assert fit1.params.pressure_coeff_per_mpa == KangParams().pressure_coeff_per_mpa
+    assert fit1.params.ln_k0 == pytest.approx(-12.0 - 0.1 * 4.0 + 0.29 * 4.0, rel=1e-10)
+    np.testing.assert_allclose(fit1.predicted_mm3, fit1.measured_mm3, rtol=1e-12)
+
+
+def test_calibrate_kang_refuses_linear_tracking():
+    from tkrwear_cli.wear.calibration import calibrate_kang
+    from tkrwear_cli.wear.pin_on_disk import PinOnDiskPath
+
+    from tkrwear_cli.wear.laws import KangParams
+
+    t = kang_targets(KangParams())
+    t[0] = (PinOnDiskPath(path="unidirectional", a_mm=10.0, b_mm=0.0, load_n=200.0, pin_area_mm2=50.0), 1e-3)
+    with pytest.raises(TkrwearError, match="cross-shear 0"):
+        calibrate_kang(t)
+
+
+def test_cli_calibrate_kang_pin_on_disk_and_knee_level(run, tmp_path):
+    from tkrwear_cli.wear.laws import KangParams
+
+    csv = tmp_path / "kang_pod.csv"
+    lines = ["# source: synthetic, Kang eq. 5 with ln_k0 -12, b 0.35, c 0.1 /MPa (test only)",
+             "path,a_mm,b_mm,load_n,pin_area_mm2,volume_mm3_per_mc"]
+    for p, v in kang_targets(KangParams(**KANG_TRUE)):
+        lines.append(f"{p.path},{p.a_mm},{p.b_mm},{p.load_n},{p.pin_area_mm2},{v * 1e6!r}")
+    csv.write_text("\n".join(lines) + "\n")
+    pod = tmp_path / "pod_run"
+    tk("calibrate", "--run", pod, "--pin-on-disk", csv, "--law", "kang")
+    s = json.loads((pod / "calibrate/summary.json").read_text())
+    assert s["law"] == "kang" and s["mode"] == "pin_on_disk" and s["objective"]["rms_error_pct"] < 1e-8
+    toml = tomllib.loads((pod / "calibrate/params.toml").read_text())["wear"]["params"]["kang"]
+    for k, v in KANG_TRUE.items():
+        assert toml[k] == pytest.approx(v, rel=1e-9)
+    # knee intervals: the level ln_k0 alone, from the frozen unworn fields
+    knee = tmp_path / "kang_knee.csv"
+    knee.write_text("# source: synthetic (test only)\nsurface,implant,interval_start_mc,interval_end_mc,volume_mm3\n"
+                    + "".join(f"articular,1,{a},{a + 0.5},5.0\n" for a in STARTS))
+    tk("calibrate", "--run", run, "--measured", knee, "--law", "kang")
+    k = json.loads((run / "calibrate/summary.json").read_text())
+    assert list(k["fitted"]) == ["ln_k0"] and set(k["held"]) == {"cs_exponent", "pressure_coeff_per_mpa"}
+    for r in k["data"]["rows"]:
+        assert r["predicted_mm3"] == pytest.approx(5.0, rel=1e-9)

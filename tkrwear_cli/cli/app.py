@@ -97,15 +97,16 @@ def calibrate(run: Path = RUN,
               measured: Optional[Path] = typer.Option(None, "--measured", help="knee-simulator intervals (docs/data.md)"),
               pin_on_disk: Optional[Path] = typer.Option(None, "--pin-on-disk", help="pin-on-disk volumes CSV "
                                                          "(docs/calibrate.md; needs a '# source:' line)"),
+              law: str = typer.Option("energy_mo", "--law", help="energy_mo (r_w_mm, m_mc_n_per_mm) or kang (eq. 5)"),
               set_: Optional[list[str]] = SET):
-    """Fit energy_mo r_w_mm and m_mc_n_per_mm to MEASURED or PIN-ON-DISK data.
+    """Fit energy_mo r_w_mm and m_mc_n_per_mm (or Kang's coefficients) to MEASURED or PIN-ON-DISK data.
 
-    Writes RUN/calibrate/ (params.toml with a wear.params.energy_mo table, fit.csv, summary.json,
+    Writes RUN/calibrate/ (params.toml with a wear.params.<law> table, fit.csv, summary.json,
     manifest.json). --measured needs RUN/simulate; see docs/calibrate.md.
     """
     from tkrwear_cli.stages.calibrate import run_calibrate
 
-    run_calibrate(run, measured, pin_on_disk, set_ or [])
+    run_calibrate(run, measured, pin_on_disk, set_ or [], law=law)
 
 
 def main() -> None:

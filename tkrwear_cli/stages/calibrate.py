@@ -1,4 +1,5 @@
-"""Stage ``calibrate``: fit energy_mo ``r_w_mm`` and ``m_mc_n_per_mm``; write ``DIR/calibrate/``.
+"""Stage ``calibrate``: fit energy_mo ``r_w_mm`` and ``m_mc_n_per_mm`` (or, with ``--law kang``,
+Kang's eq. 5 coefficients); write ``DIR/calibrate/``.
 
 Two data modes (exactly one):
 
@@ -41,12 +42,17 @@ def _fmt(v) -> str:
     return repr(float(v))
 
 
-def params_toml(r_w: float, m_mc: float, header: list[str], extra: dict) -> str:
-    """The config fragment: ``[wear.params.energy_mo]`` with EnergyMOParams field names."""
+def law_toml(law: str, values: dict, header: list[str], extra: dict) -> str:
+    """The config fragment: ``[wear.params.<law>]`` with the law's parameter field names."""
     lines = [f"# {h}" for h in header]
-    lines += ["[wear.params.energy_mo]", f"r_w_mm = {r_w!r}", f"m_mc_n_per_mm = {m_mc!r}"]
+    lines += [f"[wear.params.{law}]"] + [f"{k} = {float(v)!r}" for k, v in values.items()]
     lines += [f"# {k} = {v}" for k, v in extra.items()]
     return "\n".join(lines) + "\n"
+
+
+def params_toml(r_w: float, m_mc: float, header: list[str], extra: dict) -> str:
+    """The energy_mo fragment: ``[wear.params.energy_mo]`` with EnergyMOParams field names."""
+    return law_toml("energy_mo", {"r_w_mm": r_w, "m_mc_n_per_mm": m_mc}, header, extra)
 
 
 def _check_header(path: Path, header: list[str], allowed, required) -> None:
@@ -123,18 +129,101 @@ def _write_fit_csv(path: Path, rows: list[dict]) -> None:
         w.writerows(rows)
 
 
+CALIBRATED_LAWS = ("energy_mo", "kang")
+
+
 def run_calibrate(run_dir: Path, measured_csv: Path | None = None, pin_on_disk_csv: Path | None = None,
-                  overrides: list[str] | None = None, progress=print, n_grid: int = 7, decades: float = 3.0) -> dict:
+                  overrides: list[str] | None = None, progress=print, n_grid: int = 7, decades: float = 3.0,
+                  law: str = "energy_mo") -> dict:
     """Fit and write ``DIR/calibrate/``; return the summary."""
     run_dir = Path(run_dir)
+    if law not in CALIBRATED_LAWS:
+        raise TkrwearError(f"calibrate --law {law}: expected one of {', '.join(CALIBRATED_LAWS)}")
     if (measured_csv is None) == (pin_on_disk_csv is None):
         raise TkrwearError("calibrate: give exactly one of --measured CSV or --pin-on-disk CSV")
     data = Path(measured_csv or pin_on_disk_csv)
     if not data.is_file():
         raise TkrwearError(f"{data}: file not found; expected a CSV file")
+    if law == "kang":
+        return _run_kang(run_dir, data, measured_csv is not None, overrides or [], progress)
     if measured_csv is not None:
         return _run_knee(run_dir, data, overrides or [], progress, n_grid, decades)
     return _run_pin(run_dir, data, overrides or [], progress)
+
+
+def _run_kang(run_dir, data, measured: bool, overrides, progress):
+    """Kang's eq. (5): all three coefficients on pin-on-disk data (those the paths determine,
+    :func:`calibrate_kang`); on knee intervals only ln_k0, the level (one gait gives every
+    interval the same cross-shear and pressure distribution, so b and c are not determined).
+    """
+    from tkrwear_cli.wear.calibration import calibrate_kang
+    from tkrwear_cli.wear.laws import KangLaw, KangParams
+
+    t0 = time.perf_counter()
+    base = KangParams()
+    config, inputs = {"overrides": list(overrides)}, []
+    if measured:
+        from tkrwear_cli.config.load import config_to_dict
+        from tkrwear_cli.stages.knee import read_fields
+        from tkrwear_cli.stages.mesh import CONFIG_FILE, MESH_FILE
+        from tkrwear_cli.stages.simulate import effective_config
+        from tkrwear_cli.wear.evolution import surface_frames
+
+        man, sim_man = read_manifest(run_dir, "mesh"), read_manifest(run_dir, "simulate")
+        cfg = effective_config(run_dir, overrides)
+        fields_path = run_dir / "simulate" / "fields_articular.npz"
+        if hasattr(cfg, "geometry") or not fields_path.is_file():
+            raise TkrwearError(f"{run_dir}: calibrate --law kang --measured needs a knee run with "
+                               f"simulate/fields_articular.npz")
+        m, rows = _measured_means(data)
+        frames = surface_frames(read_fields(fields_path))
+        v1 = frames.volume_mm3(KangLaw(replace(base, ln_k0=0.0)).cycle_depth(frames)[0])  # per cycle at k0 = 1
+        pred0 = np.array([v1 * (r["interval_end_mc"] - r["interval_start_mc"]) * 1e6 for r in rows])
+        meas = np.array([r["measured_mean_mm3"] for r in rows])
+        ln_k0 = float(np.mean(np.log(meas) - np.log(pred0)))
+        params, fitted = replace(base, ln_k0=ln_k0), ("ln_k0",)
+        pred = pred0 * math.exp(ln_k0)
+        res = np.log(pred) - np.log(meas)
+        sd = {"ln_k0": float(np.std(res, ddof=1) / math.sqrt(len(res))) if len(res) > 1 else None}
+        fit_rows = [{**r, "predicted_mm3": float(p), "error_pct": float(100 * (p / r["measured_mean_mm3"] - 1)),
+                     "residual_ln": float(e)} for r, p, e in zip(rows, pred, res)]
+        comments, mode = list(m.comments), "measured"
+        forward = "frozen geometry: the simulate fields of the unworn insert, volume = cycles x one cycle's volume"
+        config = {**config_to_dict(cfg), "overrides": list(overrides)}
+        inputs = input_records(run_dir, man, [MESH_FILE, CONFIG_FILE]) + \
+            input_records(run_dir, sim_man, ["summary.json", "fields_articular.npz"])
+    else:
+        if overrides:
+            raise TkrwearError("calibrate --law kang --pin-on-disk: --set has nothing to act on (the fit uses "
+                               "no run configuration)")
+        targets, comments, table = read_pin_on_disk(data)
+        fit = calibrate_kang(targets, initial=base)
+        params, fitted, sd, res = fit.params, fit.fitted, fit.sd, fit.residuals_ln
+        pred, meas = fit.predicted_mm3, fit.measured_mm3
+        fit_rows = [{**t, "predicted_mm3_per_mc": float(p * 1e6), "error_pct": float(100 * (p / v - 1)),
+                     "residual_ln": float(e)} for t, p, v, e in zip(table, pred, meas, res)]
+        mode, forward = "pin_on_disk", "flat pin: ln V = ln_k0 + b ln CS - c p + ln(W / 1000), linear least squares"
+        run_dir.mkdir(parents=True, exist_ok=True)
+    err = 100 * (pred / meas - 1)
+    values = {k: getattr(params, k) for k in ("ln_k0", "cs_exponent", "pressure_coeff_per_mpa")}
+    summary = {
+        "status": "complete", "mode": mode, "law": "kang", "fitted": {k: values[k] for k in fitted},
+        "held": {k: v for k, v in values.items() if k not in fitted}, "uncertainty": {"sd": sd},
+        "defaults": {k: getattr(base, k) for k in values},
+        "objective": {"kind": "sum of (ln V_pred - ln V_meas)^2", "value": float(res @ res),
+                      "rms_error_pct": float(np.sqrt(np.mean(err ** 2))), "mean_error_pct": float(np.mean(err))},
+        "forward_model": forward,
+        "data": {"file": str(data), "sha256": sha256(data), "comments": comments, "rows": fit_rows},
+        "wall_s": time.perf_counter() - t0, "params_toml": "params.toml",
+    }
+    header = [f"tkrwear calibrate: kang (seed eq. 5) fitted to {data} ({mode}); fitted {', '.join(fitted)}, "
+              f"held {', '.join(summary['held']) or 'none'}",
+              f"RMS error {summary['objective']['rms_error_pct']:.3g} %; append to the design config for predict"]
+    _publish(run_dir, summary, fit_rows, law_toml("kang", values, header, {}),
+             inputs + [{"path": str(data), "sha256": sha256(data)}], config)
+    progress(f"calibrate: kang " + ", ".join(f"{k} = {v:.6g}" for k, v in values.items()) +
+             f" (fitted {', '.join(fitted)}), RMS error {summary['objective']['rms_error_pct']:.3g} % -> {run_dir / STAGE}")
+    return summary
 
 
 def _run_knee(run_dir, data, overrides, progress, n_grid, decades):
@@ -194,7 +283,7 @@ def _run_knee(run_dir, data, overrides, progress, n_grid, decades):
     header = [f"tkrwear calibrate: energy_mo fitted to {data} (articular, mean of implants, {iv.n} intervals)",
               f"frozen unworn geometry, contact {cfg.material.name}, mu {base.mu}, update {w.update_mc} Mc; "
               f"RMS error {fit.rms_error_pct:.2f} %",
-              "not read by `predict` yet: WearSection has no `params` table (see docs/calibrate.md)"]
+              "append to the design config (or pass with --set) for `predict` (docs/calibrate.md)"]
     extra = {"sd_ln_r_w": _fmt(fit.sd_ln["r_w_mm"]), "sd_ln_m_mc": _fmt(fit.sd_ln["m_mc_n_per_mm"])}
     inputs = input_records(run_dir, man, [MESH_FILE, CONFIG_FILE]) + \
         input_records(run_dir, sim_man, ["summary.json", "fields_articular.npz"]) + \
@@ -254,7 +343,7 @@ def _run_pin(run_dir, data, overrides, progress):
     }
     header = [f"tkrwear calibrate: energy_mo fitted to pin-on-disk volumes of {data}",
               f"mu {base.mu}; RMS error {summary['objective']['rms_error_pct']:.3g} %",
-              "not read by `predict` yet: WearSection has no `params` table (see docs/calibrate.md)"]
+              "append to the design config (or pass with --set) for `predict` (docs/calibrate.md)"]
     extra = {"sd_ln_r_w": _fmt(sd["r_w_mm"]), "sd_ln_m_mc": _fmt(sd["m_mc_n_per_mm"])}
     inputs = inputs + [{"path": str(data), "sha256": sha256(data)}]
     _publish(run_dir, summary, fit_rows, params_toml(res.params.r_w_mm, res.params.m_mc_n_per_mm, header, extra),
