@@ -164,19 +164,8 @@ def _run_kang(run_dir, data, measured: bool, overrides, progress):
     config, inputs = {"overrides": list(overrides)}, []
     if measured:
         from tkrwear_cli.config.load import config_to_dict
-        from tkrwear_cli.stages.knee import read_fields
-        from tkrwear_cli.stages.mesh import CONFIG_FILE, MESH_FILE
-        from tkrwear_cli.stages.simulate import effective_config
-        from tkrwear_cli.wear.evolution import surface_frames
 
-        man, sim_man = read_manifest(run_dir, "mesh"), read_manifest(run_dir, "simulate")
-        cfg = effective_config(run_dir, overrides)
-        fields_path = run_dir / "simulate" / "fields_articular.npz"
-        if hasattr(cfg, "geometry") or not fields_path.is_file():
-            raise TkrwearError(f"{run_dir}: calibrate --law kang --measured needs a knee run with "
-                               f"simulate/fields_articular.npz")
-        m, rows = _measured_means(data)
-        frames = surface_frames(read_fields(fields_path))
+        cfg, frames, _, m, rows, inputs = _knee_inputs(run_dir, data, overrides)
         v1 = frames.volume_mm3(KangLaw(replace(base, ln_k0=0.0)).cycle_depth(frames)[0])  # per cycle at k0 = 1
         pred0 = np.array([v1 * (r["interval_end_mc"] - r["interval_start_mc"]) * 1e6 for r in rows])
         meas = np.array([r["measured_mean_mm3"] for r in rows])
@@ -190,8 +179,6 @@ def _run_kang(run_dir, data, measured: bool, overrides, progress):
         comments, mode = list(m.comments), "measured"
         forward = "frozen geometry: the simulate fields of the unworn insert, volume = cycles x one cycle's volume"
         config = {**config_to_dict(cfg), "overrides": list(overrides)}
-        inputs = input_records(run_dir, man, [MESH_FILE, CONFIG_FILE]) + \
-            input_records(run_dir, sim_man, ["summary.json", "fields_articular.npz"])
     else:
         if overrides:
             raise TkrwearError("calibrate --law kang --pin-on-disk: --set has nothing to act on (the fit uses "
@@ -226,14 +213,13 @@ def _run_kang(run_dir, data, measured: bool, overrides, progress):
     return summary
 
 
-def _run_knee(run_dir, data, overrides, progress, n_grid, decades):
-    from tkrwear_cli.config.load import config_to_dict
+def _knee_inputs(run_dir, data, overrides):
+    """The knee run's config, the articular frames of simulate, the measured means and the
+    input records (mesh config and mesh, simulate summary and fields): the --measured modes."""
+    from tkrwear_cli.stages.knee import read_fields
     from tkrwear_cli.stages.mesh import CONFIG_FILE, MESH_FILE
     from tkrwear_cli.stages.simulate import effective_config
-    from tkrwear_cli.wear.calibrate_knee import FrozenGeometryModel, KneeIntervals, fit_knee_energy_mo
-    from tkrwear_cli.stages.knee import read_fields
     from tkrwear_cli.wear.evolution import surface_frames
-    from tkrwear_cli.wear.laws import EnergyMOParams
 
     man = read_manifest(run_dir, "mesh")
     sim_man = read_manifest(run_dir, "simulate")
@@ -245,6 +231,17 @@ def _run_knee(run_dir, data, overrides, progress, n_grid, decades):
         raise TkrwearError(f"{fields_path}: missing; rerun `tkrwear simulate` on this run directory")
     m, rows = _measured_means(data)
     frames = surface_frames(read_fields(fields_path))
+    inputs = input_records(run_dir, man, [MESH_FILE, CONFIG_FILE]) + \
+        input_records(run_dir, sim_man, ["summary.json", "fields_articular.npz"])
+    return cfg, frames, fields_path, m, rows, inputs
+
+
+def _run_knee(run_dir, data, overrides, progress, n_grid, decades):
+    from tkrwear_cli.config.load import config_to_dict
+    from tkrwear_cli.wear.calibrate_knee import FrozenGeometryModel, KneeIntervals, fit_knee_energy_mo
+    from tkrwear_cli.wear.laws import EnergyMOParams
+
+    cfg, frames, fields_path, m, rows, inputs = _knee_inputs(run_dir, data, overrides)
     w = cfg.wear
     base = EnergyMOParams(mu=cfg.contact.articular_friction, mode_mechanism=1.0)
     iv = KneeIntervals([r["interval_start_mc"] for r in rows], [r["interval_end_mc"] for r in rows],
@@ -285,9 +282,7 @@ def _run_knee(run_dir, data, overrides, progress, n_grid, decades):
               f"RMS error {fit.rms_error_pct:.2f} %",
               "append to the design config (or pass with --set) for `predict` (docs/calibrate.md)"]
     extra = {"sd_ln_r_w": _fmt(fit.sd_ln["r_w_mm"]), "sd_ln_m_mc": _fmt(fit.sd_ln["m_mc_n_per_mm"])}
-    inputs = input_records(run_dir, man, [MESH_FILE, CONFIG_FILE]) + \
-        input_records(run_dir, sim_man, ["summary.json", "fields_articular.npz"]) + \
-        [{"path": str(data), "sha256": sha256(data)}]
+    inputs = inputs + [{"path": str(data), "sha256": sha256(data)}]
     _publish(run_dir, summary, fit_rows, params_toml(fit.r_w_mm, fit.m_mc_n_per_mm, header, extra), inputs,
              {**config_to_dict(cfg), "overrides": list(overrides)})
     _report(summary, fit_rows, progress)
