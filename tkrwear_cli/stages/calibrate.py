@@ -208,7 +208,7 @@ def _run_kang(run_dir, data, measured: bool, overrides, progress):
               f"RMS error {summary['objective']['rms_error_pct']:.3g} %; append to the design config for predict"]
     _publish(run_dir, summary, fit_rows, law_toml("kang", values, header, {}),
              inputs + [{"path": str(data), "sha256": sha256(data)}], config)
-    progress(f"calibrate: kang " + ", ".join(f"{k} = {v:.6g}" for k, v in values.items()) +
+    progress("calibrate: kang " + ", ".join(f"{k} = {v:.6g}" for k, v in values.items()) +
              f" (fitted {', '.join(fitted)}), RMS error {summary['objective']['rms_error_pct']:.3g} % -> {run_dir / STAGE}")
     return summary
 
