@@ -53,8 +53,10 @@ def test_knee_gait_stage_on_two_ranks_matches_serial(tmp_path):
     b = json.loads((parallel / "simulate/summary.json").read_text())
     assert (a["mpi_ranks"], b["mpi_ranks"]) == (1, 2)
     for k in ("ap_micromotion_medial_um", "ap_micromotion_lateral_um", "cumulative_backside_max_um",
-              "cumulative_backside_mean_um", "max_force_residual_n"):
+              "cumulative_backside_mean_um"):
         assert b[k] == pytest.approx(a[k], rel=1e-6, abs=1e-9), k
+    # the converged residuals are round-off of the rank-dependent sums: both within the Newton tolerance
+    assert a["max_force_residual_n"] < 1e-3 and b["max_force_residual_n"] < 1e-3
     for surface in ("articular", "backside"):
         fa = np.load(serial / f"simulate/fields_{surface}.npz")
         fb = np.load(parallel / f"simulate/fields_{surface}.npz")
