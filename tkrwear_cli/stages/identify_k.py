@@ -83,6 +83,7 @@ def _implant_chain(cfg, run_dir: Path, imp: str, by_surface: dict, unworn: dict,
             frames = surface_frames(f)
             ids = np.asarray(f["node_ids"])
             ps = frames.ps_mpa_mm().sum(axis=0)  # MPa mm per cycle
+            work = float(np.sum(ps * frames.nodal_area_mm2))  # N mm per cycle
             cycles = (b - a) * 1e6
 
             def depth_of(k):
@@ -97,7 +98,7 @@ def _implant_chain(cfg, run_dir: Path, imp: str, by_surface: dict, unworn: dict,
             # the seed's start (2e-7) for the first interval, the last k afterwards; where the
             # closed form of eq. (10) is over 10x away (the backside: ~1e-10), start from it,
             # since 10 % steps from 2e-7 would need ~65 iterations
-            k_eq10 = 1000.0 * target / (np.sum(ps * frames.nodal_area_mm2) * cycles)
+            k_eq10 = 1000.0 * target / (work * cycles)
             k0 = k_last.get(surface, cfg.wear.k_start_mm3_per_nm)
             if not 0.1 < k0 / k_eq10 < 10.0:
                 k0 = k_eq10
@@ -108,7 +109,7 @@ def _implant_chain(cfg, run_dir: Path, imp: str, by_surface: dict, unworn: dict,
             rows.append({"implant": imp, "surface": surface, "interval_start_mc": a, "interval_end_mc": b,
                          "measured_mm3": target, "predicted_mm3": vol, "k_mm3_per_nm": k,
                          "k_iterations": len(hist), "max_wear_depth_mm": float(d.max()),
-                         "sum_pSA_n_mm_per_cycle": float(np.sum(ps * frames.nodal_area_mm2)),
+                         "sum_pSA_n_mm_per_cycle": work,
                          "gait_cycles": gait.get("cycles_run"), "gait_wall_s": round(float(gait["wall_s"]), 1)})
             progress(f"  implant {imp} {surface} {a:.1f}-{b:.1f} Mc: k = {k:.3e} mm^3/(N m) "
                      f"({len(hist)} iterations, {vol:.3f} vs {target:.3f} mm^3, {time.perf_counter() - t0:.0f} s)")
