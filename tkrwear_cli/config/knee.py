@@ -43,9 +43,8 @@ class GaitSection(_Section):
     micromotion_tolerance: float = Field(0.05, gt=0, lt=1, description="relative change of peak cumulative micromotion")
     axial_offset_medial_fraction: float = Field(0.07, ge=0, le=0.3, description="ISO load offset / tray width")
     femur_ml: Literal["fixed", "free"] = Field(
-        "fixed", description="femur ML translation: held at 0, or free (found by ML force equilibrium, "
-        "ISO 14243-3; its cold first cycle costs 1.5x (h 2.5 mm) to over 3x (level low) the Newton "
-        "iterations, docs/knee_gait.md)")
+        "free", description="femur ML translation: free (found by ML force equilibrium, ISO 14243-3) or "
+        "held at 0 (the ML reaction is then recorded per frame; docs/knee_gait.md)")
     axial_force_scale: float = Field(1.0, gt=0, le=3, description="test condition: axial force x factor")
     ie_rotation_scale: float = Field(1.0, ge=0, le=5, description="test condition: IE rotation x factor")
     ap_displacement_scale: float = Field(1.0, ge=0, le=5, description="test condition: AP displacement x factor")

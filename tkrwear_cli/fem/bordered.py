@@ -116,8 +116,9 @@ class BorderedNewton:
         self.timing["residual"] += time.perf_counter() - t0
         return self.b.norm(), g
 
-    def _merit(self, rn, g):
-        return rn**2 + float(np.sum((self.weights * g) ** 2))
+    def _merit(self, rn, g, mask=None):
+        w = self.weights if mask is None else self.weights * mask
+        return rn**2 + float(np.sum((w * g) ** 2))
 
     def _apply(self, alpha, dp):
         self.u.x.petsc_vec.axpy(alpha, self.du)
@@ -127,19 +128,28 @@ class BorderedNewton:
 
     # ------------------------------------------------------------------ solve
     def solve(self, targets, tol_r: float, tol_g: Sequence[float], max_it: int = 40,
-              on_singular: Callable | None = None) -> BorderedResult:
+              on_singular: Callable | None = None, held: Sequence[int] = (), min_it: int = 0) -> BorderedResult:
         """Newton to ``|R| <= tol_r`` and ``|G_i - g_i| <= tol_g[i]``.
 
         ``on_singular(j)`` may be given to handle a parameter with a vanishing Schur pivot
         (a condyle out of contact): it returns the step for p_j to take instead.
+        ``held``: parameters kept at their values; their equations are not solved (and
+        not in the merit), but their Schur rows and columns are still formed, so that
+        ``reduced_sensitivity`` can give dG_h/dp_h of the equilibrium reached.
+        ``min_it``: Newton steps taken even if the start already meets the tolerances.
         """
         tol_g = np.asarray(tol_g, float)
+        held = sorted(int(j) for j in held)
+        mask = np.ones(self.m)
+        mask[held] = 0.0
+        act = np.flatnonzero(mask)
+        self.last_tangent = None
         rn, g = self.residuals(targets)
-        merits = [self._merit(rn, g)]
+        merits = [self._merit(rn, g, mask)]
         if not (np.isfinite(rn) and np.all(np.isfinite(g))):
             return BorderedResult(False, 0, rn, tuple(g), "non-finite residual at start")
         for it in range(1, max_it + 1):
-            if rn <= tol_r and np.all(np.abs(g) <= tol_g):
+            if it > min_it and rn <= tol_r and np.all(np.abs(g[act]) <= tol_g[act]):
                 return BorderedResult(True, it - 1, rn, tuple(g), "converged")
             # -- tangent blocks
             t0 = time.perf_counter()
@@ -171,9 +181,11 @@ class BorderedNewton:
                 rhs[i] -= self.vC[i].dot(self.z[0])
                 for j in range(self.m):
                     S[i, j] += self.vC[i].dot(self.z[j + 1])
+            self.last_tangent = S.copy()
             dp = np.zeros(self.m)
             live = np.abs(np.diag(S)) > 1e-12 * max(np.abs(S).max(initial=0.0), 1e-300)
-            if not np.all(live) and on_singular is None:
+            live[held] = False
+            if not np.all(live[act]) and on_singular is None:
                 return BorderedResult(False, it, rn, tuple(g), "singular border (parameter without effect)")
             idx = np.flatnonzero(live)
             if idx.size:
@@ -181,8 +193,8 @@ class BorderedNewton:
                     dp[idx] = np.linalg.solve(S[np.ix_(idx, idx)], rhs[idx])
                 except np.linalg.LinAlgError:
                     return BorderedResult(False, it, rn, tuple(g), "singular Schur complement")
-            for j in np.flatnonzero(~live):
-                dp[j] = on_singular(j)
+            for j in np.flatnonzero(~live[act]):
+                dp[act[j]] = on_singular(act[j])
             over = np.abs(dp) / self.max_param_step
             if over.max(initial=0.0) > 1.0:
                 dp /= over.max()
@@ -199,7 +211,7 @@ class BorderedNewton:
                 applied = alpha
                 rn_t, g_t = self.residuals(targets)
                 ok = np.isfinite(rn_t) and np.all(np.isfinite(g_t))
-                m_t = self._merit(rn_t, g_t) if ok else np.inf
+                m_t = self._merit(rn_t, g_t, mask) if ok else np.inf
                 if ok and (m_t <= (1 - 1e-4 * alpha) * ref or (free and k == 0 and m_t <= self.free_growth * ref)):
                     break
                 if k < self.max_backtracks:
@@ -208,9 +220,82 @@ class BorderedNewton:
                 return BorderedResult(False, it, rn_t, tuple(g_t), "non-finite residual")
             rn, g = rn_t, g_t
             merits.append(m_t)
-        ok = rn <= tol_r and np.all(np.abs(g) <= tol_g)
+        ok = rn <= tol_r and np.all(np.abs(g[act]) <= tol_g[act])
         return BorderedResult(bool(ok), max_it, rn, tuple(g), "converged" if ok else "max iterations")
 
-    def destroy(self):
-        for o in (self.ksp, self.A, self.b, self.du, *self.vB, *self.vC, *self.z):
-            o.destroy()
+    def reduced_sensitivity(self, held: Sequence[int]):
+        """Derivatives of the held equations and of the free unknowns along the equilibrium path.
+
+        With the Schur matrix S = D + C Z of the last tangent (unknowns a free, h held), the
+        equilibrium (R = 0, G_a = g_a) moves with p_h as dp_a/dp_h = -S_aa^-1 S_ah and
+        du/dp_h = Z_h + Z_a dp_a/dp_h, and the held equations change by
+        dG_h/dp_h = S_hh - S_ha S_aa^-1 S_ah (the implicit-function derivative).
+
+        Returns (dG_h/dp_h as an (h, h) array, dp_a/dp_h as an (a, h) array), or None when
+        no tangent was formed in the last ``solve``. ``self.z[1 + j]`` holds Z_j until the
+        next ``solve``.
+        """
+        S = getattr(self, "last_tangent", None)
+        if S is None:
+            return None
+        h = sorted(int(j) for j in held)
+        a = [j for j in range(self.m) if j not in h]
+        dpa = np.zeros((len(a), len(h)))
+        live = [k for k, j in enumerate(a) if abs(S[j, j]) > 1e-12 * max(np.abs(S).max(initial=0.0), 1e-300)]
+        if live:  # a free unknown without effect (a condyle out of contact) does not move
+            al = [a[k] for k in live]
+            try:
+                dpa[live] = -np.linalg.solve(S[np.ix_(al, al)], S[np.ix_(al, h)])
+            except np.linalg.LinAlgError:
+                return None
+        return S[np.ix_(h, h)] + S[np.ix_(h, a)] @ dpa, dpa
+
+    def add_sensitivity_step(self, held: Sequence[int], dph: Sequence[float]) -> bool:
+        """Move (u, p) along the equilibrium path of the last tangent by ``dph`` of the held unknowns.
+
+        u += (Z_h + Z_a dp_a/dp_h) dp_h and p_a += dp_a/dp_h dp_h, p_h += dp_h (the tangent
+        predictor of a continuation in p_h). Returns False (nothing changed) without a tangent.
+        """
+        sens = self.reduced_sensitivity(held)
+        if sens is None:
+            return False
+        h = sorted(int(j) for j in held)
+        a = [j for j in range(self.m) if j not in h]
+        dph = np.asarray(dph, float)
+        dpa = sens[1] @ dph
+        self.du.set(0.0)
+        for k, j in enumerate(h):
+            self.du.axpy(dph[k], self.z[j + 1])
+        for k, j in enumerate(a):
+            self.du.axpy(dpa[k], self.z[j + 1])
+        self.u.x.petsc_vec.axpy(1.0, self.du)
+        self.u.x.scatter_forward()
+        for k, j in enumerate(h):
+            self.params[j].value = float(self.params[j].value) + dph[k]
+        for k, j in enumerate(a):
+            self.params[j].value = float(self.params[j].value) + dpa[k]
+        return True
+
+
+def decreasing_root_step(x: float, f: float, dfdx: float | None, below, above, max_step: float) -> float:
+    """Next iterate of a bracketed Newton for f(x) = 0 with f non-increasing in x.
+
+    ``below`` is the largest evaluated x with f > 0 (the root lies to its right), ``above``
+    the smallest with f < 0 (the root lies to its left), each as ``(x, f)`` or None. The
+    Newton point x - f / f' is taken when f' < 0 and the point lies inside the bracket
+    (or within ``max_step`` of x while one side is open). Otherwise: with both sides known,
+    the regula-falsi point kept at least 10 % of the bracket away from either end (the
+    bracket shrinks by at least 10 % per step); with one side open, a step of
+    ``max_step`` towards the root.
+    """
+    toward = 1.0 if f > 0 else -1.0
+    newton = x - f / dfdx if dfdx is not None and np.isfinite(dfdx) and dfdx < 0.0 else None
+    if below is not None and above is not None:
+        lo, hi = below[0], above[0]
+        if newton is not None and lo < newton < hi:
+            return float(newton)
+        rf = lo - below[1] * (hi - lo) / (above[1] - below[1])
+        return float(np.clip(rf, lo + 0.1 * (hi - lo), hi - 0.1 * (hi - lo)))
+    if newton is None:
+        return float(x + toward * max_step)
+    return float(x + np.clip(newton - x, -max_step, max_step))

@@ -48,7 +48,7 @@ from tkrwear_cli.config.knee import KneeRunConfig
 from tkrwear_cli.contact.penalty import nodal_contact_state, tangential_slip
 from tkrwear_cli.contact.surfaces import Plane
 from tkrwear_cli.errors import ConvergenceError
-from tkrwear_cli.fem.bordered import BorderedNewton
+from tkrwear_cli.fem.bordered import BorderedNewton, BorderedResult, decreasing_root_step
 from tkrwear_cli.fem.mandel import strain_mandel, tangent_matrix
 from tkrwear_cli.fem.quadrature_material import QuadratureMaterial
 from tkrwear_cli.fem.surface import SurfaceSampler
@@ -60,6 +60,13 @@ from tkrwear_cli.materials.registry import make_material
 G_ACT = 1e-6  #: mm, gap below which the penalty is active (seated faces at g = 0 are active)
 LOCK_TAGS = (SurfaceTag.LOCK_DOVETAIL_MEDIAL, SurfaceTag.LOCK_DOVETAIL_LATERAL, SurfaceTag.LOCK_PIN,
              SurfaceTag.LOCK_RIM)
+ML_TOL = 5e-6  #: |G3| <= ML_TOL x F: the femur's ML force equilibrium (free ML)
+ML_MAX_EVALUATIONS = 25  #: equilibrium solves per (sub)step in the search for the ML position
+ML_SEARCH_TOL = 1e-3  #: x F: equilibrium tolerance of the ML search's evaluations while |G3| > ML_NEAR x F
+ML_NEAR = 1e-2  #: x F: below this |G3|, the ML search's evaluations are solved to the full tolerances
+ML_SEARCH_MAX_IT = 15  #: Newton iterations of one ML search evaluation before it retreats
+ML_MAX_RETREATS = 3  #: failed ML search evaluations (each retreats halfway) before the step is cut back
+ML_MAX_STEP_MM = 0.5  #: largest ML move (mm) of one evaluation while the root is not bracketed
 CHANNELS = ("flexion_deg", "axial_force_n", "ap_displacement_mm", "ie_rotation_deg")
 
 
@@ -389,6 +396,7 @@ class KneeGaitModel:
         self.hint = None  # (du, d_depth) of this frame in the previous cycle (cycle predictor)
         self.last_predictor = ""
         self._u_ref = None  # backside/periphery displacement at the start of the cycle
+        self._k_ml = None  # dG3/dt_x (N/mm) of the last equilibrium (free ML)
 
     # ------------------------------------------------------------------ measurement points
     def _setup_points(self):
@@ -419,7 +427,27 @@ class KneeGaitModel:
         return (kin.psi, kin.phi, kin.ty, p[j], p[2])
 
     def set_target(self, kin: Kinematics):
+        self._target = kin
         self.c_psi.value, self.c_phi.value, self.c_ty.value = kin.psi, kin.phi, kin.ty
+
+    def recontact_step(self, j: int, min_pen: float = 2e-3) -> float:
+        """Depth step (mm) that brings condyle j, out of contact, back onto the deformed surface.
+
+        Step = g_min + min_pen: the closest node of the condyle's side then penetrates by
+        ``min_pen`` at the current target pose (the Newton step of a condyle without force
+        is undefined: its Schur pivot vanishes).
+        """
+        if j >= 2:
+            return 0.0
+        un = self._sample(self.s_art, self.u)
+        step = None
+        if self.comm.rank == 0:
+            X = self.s_art.points_mm + un
+            side = (X[:, 0] > 0) if j == 0 else (X[:, 0] <= 0)
+            par = [float(c.value) for c in self.c_par]
+            g = self.condyles[j].gap_np(X[side], *self.pose(self._target, j, par))[0].min()
+            step = float(np.clip(g + min_pen, 0.0, 1.0))
+        return self.comm.bcast(step, root=0)
 
     def commit(self, kin: Kinematics, step_len: float | None = None):
         """Accept the current state; ``step_len`` (frames) feeds the secant predictor."""
@@ -486,24 +514,28 @@ class KneeGaitModel:
             c.value = d
 
     def match_force_depths(self, kin: Kinematics, max_it: int = 25) -> bool:
-        """Depths that meet G1 = F and G2 = 0 with u and the ML position held (the border equations alone).
+        """Depths (and, with free ML, the ML position) that meet the border equations with u held.
 
-        Newton on the two depths with D = dG/dd (surface functionals only, no cell work):
-        the penalty force at the held deformed surface then carries the new load over a
-        realistic patch, so the first full Newton step is not a point-load step. Starts from
-        the geometric predictor; a condyle without force is lowered to its first contact.
-        Returns whether the depths met the targets to 1e-3 F.
+        Newton on the border unknowns alone with D = dG/dp (surface functionals only, no
+        cell work): G1 = F, G2 = 0 and, with free ML, G3 = 0. The penalty force at the held
+        deformed surface then carries the new load over a realistic patch, so the first full
+        Newton step is not a point-load step. Starts from the geometric predictor; a condyle
+        without force is lowered to its first contact. Returns whether the equations were
+        met to 1e-3 F (G2: 2e-2 F).
         """
         sol = self.solver
+        m = sol.m
         tgt = np.asarray(self._targets(kin))
         F = max(kin.axial_force_n, 100.0)
+        tol = np.array([1e-3, 2e-2, 1e-3])[:m] * F
+        cap = np.array([0.05, 0.05, 0.1])[:m]
         for _ in range(max_it):
-            g = (np.array([sol._scalar(f) for f in sol.G[:2]]) - tgt[:2])
-            if abs(g[0]) <= 1e-3 * F and abs(g[1]) <= 2e-2 * F:
+            g = np.array([sol._scalar(f) for f in sol.G]) - tgt
+            if np.all(np.abs(g) <= tol):
                 return True
-            D = np.array([[sol._scalar(f) for f in row[:2]] for row in sol.D[:2]])  # the depths' block
+            D = np.array([[sol._scalar(f) for f in row] for row in sol.D])
             live = np.abs(np.diag(D)) > 1e-9 * max(np.abs(D).max(initial=0.0), 1e-300)
-            dp = np.zeros(2)
+            dp = np.zeros(m)
             if live.all():
                 try:
                     dp = np.linalg.solve(D, -g)
@@ -512,8 +544,8 @@ class KneeGaitModel:
             else:
                 for j in range(2):
                     dp[j] = -g[0] / D[0, j] / 2 if live[j] else 0.005
-            dp = np.clip(dp, -0.05, 0.05)
-            for c, d in zip(self.c_depth, dp):
+            dp = np.clip(dp, -cap, cap)
+            for c, d in zip(self.c_par, dp):
                 c.value = float(c.value) + float(d)
         return False
 
@@ -588,9 +620,70 @@ class KneeGaitModel:
         self.last_predictor = self.predict(kin, step_len)
         s = self.cfg.solver
         F_scale = max(kin.axial_force_n, 100.0)
-        return self.solver.solve(self._targets(kin), tol_r=1e-6 * F_scale,
-                                 tol_g=[1e-6 * F_scale, 2e-5 * F_scale, 1e-6 * F_scale][:self.solver.m],
-                                 max_it=s.max_newton_iterations, on_singular=lambda j: 0.02 if j < 2 else 0.0)
+        tols = dict(tol_r=1e-6 * F_scale, tol_g=[1e-6 * F_scale, 2e-5 * F_scale, ML_TOL * F_scale][:self.solver.m],
+                    max_it=s.max_newton_iterations, on_singular=self.recontact_step)
+        if not self.ml_free:
+            return self.solver.solve(self._targets(kin), **tols)
+        return self._solve_free_ml(kin, tols, F_scale)
+
+    def _solve_free_ml(self, kin: Kinematics, tols: dict, F: float):
+        """Equilibrium with the femur's ML position t_x found by a bracketed Newton on G3(t_x) = 0.
+
+        Each evaluation is the bordered Newton on (u, d_m, d_l) with t_x held; its last
+        tangent gives dG3/dt_x along the equilibrium path (``reduced_sensitivity``) and the
+        tangent predictor of the next evaluation (``add_sensitivity_step``). G3 does not increase
+        with t_x (the dish and friction push a displaced femur back), so each evaluation's sign
+        bounds the root on one side (``decreasing_root_step``).
+        The search's evaluations are solved to ``ML_SEARCH_TOL`` x F until |G3| <= ML_NEAR x F,
+        then to the full tolerances ``tols``; an evaluation that fails retreats halfway to the
+        last equilibrium found. (Solving t_x in the same Newton as u oscillated at the 168-372 N
+        swing frames: docs/knee_gait.md.)
+        """
+        sol, held, tgt = self.solver, [2], self._targets(kin)
+        tol = tols["tol_g"][2]
+        loose = {**tols, "tol_r": ML_SEARCH_TOL * F, "tol_g": [ML_SEARCH_TOL * F] * 3}
+        loose.pop("max_it")
+        near = False  # |G3| small: evaluate to the full tolerances from here on
+        total, below, above, retreats = 0, None, None, 0
+        good = (self.u.x.array.copy(), [float(c.value) for c in self.c_par], float(self.par[2]))
+        br = sol.solve(tgt, **loose, held=held, max_it=ML_SEARCH_MAX_IT, min_it=1 if self._k_ml is None else 0)
+        for _ in range(ML_MAX_EVALUATIONS):
+            total += br.iterations
+            x = float(self.c_par[2].value)
+            if not br.converged:
+                if near or retreats >= ML_MAX_RETREATS:
+                    break
+                # retreat: halfway back to the last equilibrium found (or the committed ML position)
+                retreats += 1
+                self.u.x.array[:] = good[0]
+                for c, v in zip(self.c_par, good[1]):
+                    c.value = v
+                self.c_par[2].value = 0.5 * (x + good[2])
+                br = sol.solve(tgt, **loose, held=held, max_it=ML_SEARCH_MAX_IT)
+                continue
+            f = float(br.g_residuals[2])
+            good = (self.u.x.array.copy(), [float(c.value) for c in self.c_par], x)
+            sens = sol.reduced_sensitivity(held)
+            if sens is not None:
+                self._k_ml = float(sens[0][0, 0])
+            if not near and abs(f) <= ML_NEAR * F:
+                near = True
+                br = sol.solve(tgt, **tols, held=held)  # the same t_x to the full tolerances
+                continue
+            if near and abs(f) <= tol:
+                return BorderedResult(True, total, br.residual_norm, br.g_residuals, "converged")
+            if f > 0 and (below is None or x > below[0]):
+                below = (x, f)
+            if f < 0 and (above is None or x < above[0]):
+                above = (x, f)
+            x_new = decreasing_root_step(x, f, self._k_ml, below, above, ML_MAX_STEP_MM)
+            if not (sens is not None and sol.add_sensitivity_step(held, [x_new - x])):
+                self.c_par[2].value = x_new
+            br = sol.solve(tgt, **tols, held=held) if near else \
+                sol.solve(tgt, **loose, held=held, max_it=ML_SEARCH_MAX_IT)
+        else:
+            return BorderedResult(False, total, br.residual_norm, br.g_residuals, "ML position not found")
+        return BorderedResult(False, total, br.residual_norm, br.g_residuals, br.reason)
 
     def advance(self, target: Kinematics, ramp: float | None = None, before_commit=None):
         """Solve from the committed state to ``target`` with cut-backs; commit sub-steps.
