@@ -35,7 +35,7 @@ from tkrwear_cli.loop.lock_play import identify_clearance, spread_error
 def main():
     with open(OUT / "knee_micromotion.csv") as f:
         sweep = [r for r in csv.DictReader(line for line in f if not line.startswith("#")) if r["source"] == "tkrwear" and r["material"] == "j2"
-                 and r["tray"] == "cocr_polished" and r["femur_ml"] == "fixed" and float(r["rail_clearance_mm"]) == 0]
+                 and r["tray"] == "cocr_polished" and r["femur_ml"] == "free" and float(r["rail_clearance_mm"]) == 0]
     meas = next(r for r in measured_rows() if r["kind"] == "measured")
     size_mm = float(next(line for line in (OUT / "knee_micromotion.md").read_text().splitlines()
                          if "size_contact_mm" in line).split("=")[1].split("(")[0])

@@ -23,7 +23,7 @@ import time
 
 from _common import OUT, ROOT, RUNS, machine_note, write_tables
 
-#: (material, tray finish, pin clearance mm, rail clearance mm[, femur ML])
+#: (material, tray finish, pin clearance mm, rail clearance mm[, femur ML: free (default) | fixed])
 CASES = [
     ("j2", "cocr_polished", 0.0, 0.0),
     ("j2", "cocr_polished", 0.1, 0.0),
@@ -37,12 +37,12 @@ CASES = [
     ("j2", "ti_grit_blasted", 0.0, 0.0),
     ("j2", "cocr_polished", 0.2, 0.1),
     ("j2", "cocr_polished", 0.2, 0.2),
-    ("j2", "cocr_polished", 0.0, 0.0, "free"),
-    ("j2", "cocr_polished", 0.2, 0.0, "free"),
+    ("j2", "cocr_polished", 0.0, 0.0, "fixed"),
+    ("j2", "cocr_polished", 0.2, 0.0, "fixed"),
 ]
 
 
-def run_case(material, finish, pin_c, rail_c, femur_ml="fixed", *, size_mm, design="amk_dovetail", lock=None):
+def run_case(material, finish, pin_c, rail_c, femur_ml="free", *, size_mm, design="amk_dovetail", lock=None):
     import dolfinx_solver  # noqa: F401
 
     from tkrwear_cli.config.design import load_design
@@ -106,7 +106,7 @@ def plot(rows, meas, path):
         ax.axhspan(mu - sd, mu + sd, color=col, alpha=0.12)
         ax.axhline(mu, color=col, lw=0.8, ls="--")
         for mat, mk in (("j2", "o"), ("linear_elastic", "s"), ("viscoelastic", "^")):
-            sel = [r for r in cocr if r["material"] == mat and r["rail_clearance_mm"] == 0.0 and r["femur_ml"] == "fixed"]
+            sel = [r for r in cocr if r["material"] == mat and r["rail_clearance_mm"] == 0.0 and r["femur_ml"] == "free"]
             ax.plot([r["pin_clearance_mm"] + off * 0.1 for r in sel], [r[f"ap_max_{side}_um"] for r in sel], mk + "-",
                     color=col, label=f"{side}, {mat}")
     ax.set_xlabel("pin clearance (mm, radial) [assumption: not published for the AMK]")
@@ -116,7 +116,7 @@ def plot(rows, meas, path):
     ax.grid(alpha=0.3)
     ax = axes[1]
     for r in rows:
-        if r["material"] == "j2" and r["femur_ml"] == "fixed" and r["pin_clearance_mm"] in (0.0, 0.2):
+        if r["material"] == "j2" and r["femur_ml"] == "free" and r["pin_clearance_mm"] in (0.0, 0.2):
             avg = [(a + b) / 2 for a, b in zip(r["series_medial_um"], r["series_lateral_um"])]
             ax.plot(r["percent"], avg, label=f"{r['tray']}, pin clearance {r['pin_clearance_mm']} mm")
     ax.set_xlabel("gait cycle (%) [ISO 14243-3, approximate beyond 14 %]")

@@ -220,15 +220,17 @@ def test_warm_start_on_a_worn_insert(mesh, run_cocr, tmp_path):
 
 
 def test_free_femur_ml_reaches_ml_force_equilibrium(mesh, run_cocr):
-    """gait.femur_ml = free: the femur's ML position is a third unknown and its ML contact force vanishes."""
-    d = _cfg().model_dump()
-    d["gait"]["femur_ml"] = "free"
-    res = run_knee_gait(KneeRunConfig.model_validate(d), mesh, frames=FRAMES, cycles=1)
-    assert res.error is None, res.error
-    for r, (_, kin) in zip(res.records, FRAMES):
+    """The default (gait.femur_ml = free): the femur's ML position is found by equilibrium and its ML
+    contact force vanishes; femur_ml = fixed holds it at 0 and records the ML reaction instead."""
+    assert _cfg().gait.femur_ml == "free"
+    for r, (_, kin) in zip(run_cocr.records, FRAMES):
         F = kin.axial_force_n
         assert abs(r.ml_force_residual_n) <= 1e-5 * F, r
         assert abs(r.force_residual_n) <= 1e-5 * F and abs(r.tray_force_n - F) <= 1e-3 * F
-    assert max(abs(r.ml_translation_mm) for r in res.records) > 1e-3  # the femur moves ML in the dish
-    assert all(r.ml_translation_mm == 0.0 for r in run_cocr.records)  # default: ML held
-    assert max(abs(r.ml_force_residual_n) for r in run_cocr.records) > 1e-3  # ... by an ML reaction
+    assert max(abs(r.ml_translation_mm) for r in run_cocr.records) > 1e-3  # the femur moves ML in the dish
+    d = _cfg().model_dump()
+    d["gait"]["femur_ml"] = "fixed"
+    held = run_knee_gait(KneeRunConfig.model_validate(d), mesh, frames=FRAMES, cycles=1)
+    assert held.error is None, held.error
+    assert all(r.ml_translation_mm == 0.0 for r in held.records)
+    assert max(abs(r.ml_force_residual_n) for r in held.records) > 1e-3  # ... held by an ML reaction

@@ -66,6 +66,7 @@ ML_SEARCH_TOL = 1e-3  #: x F: equilibrium tolerance of the ML search's evaluatio
 ML_NEAR = 1e-2  #: x F: below this |G3|, the ML search's evaluations are solved to the full tolerances
 ML_SEARCH_MAX_IT = 15  #: Newton iterations of one ML search evaluation before it retreats
 ML_MAX_RETREATS = 3  #: failed ML search evaluations (each retreats halfway) before the step is cut back
+ML_FINISH_MAX_IT = 8  #: iterations of the joint Newton on (u, depths, t_x) that finishes the ML search
 ML_MAX_STEP_MM = 0.5  #: largest ML move (mm) of one evaluation while the root is not bracketed
 CHANNELS = ("flexion_deg", "axial_force_n", "ap_displacement_mm", "ie_rotation_deg")
 
@@ -634,9 +635,12 @@ class KneeGaitModel:
         tangent predictor of the next evaluation (``add_sensitivity_step``). G3 does not increase
         with t_x (the dish and friction push a displaced femur back), so each evaluation's sign
         bounds the root on one side (``decreasing_root_step``).
-        The search's evaluations are solved to ``ML_SEARCH_TOL`` x F until |G3| <= ML_NEAR x F,
-        then to the full tolerances ``tols``; an evaluation that fails retreats halfway to the
-        last equilibrium found. (Solving t_x in the same Newton as u oscillated at the 168-372 N
+        The search's evaluations are solved to ``ML_SEARCH_TOL`` x F until |G3| <= ML_NEAR x F;
+        from there one Newton on all unknowns (t_x free) finishes to the full tolerances, or, if
+        it fails within ``ML_FINISH_MAX_IT`` iterations, the search goes on with evaluations to
+        the full tolerances. An evaluation that fails retreats halfway to the last equilibrium
+        found. A start from the cycle predictor (a preconditioned cycle) whose ML force is already
+        within ML_NEAR x F goes to the joint Newton directly. (Solving t_x in the same Newton as u oscillated at the 168-372 N
         swing frames: docs/knee_gait.md.)
         """
         sol, held, tgt = self.solver, [2], self._targets(kin)
@@ -646,6 +650,16 @@ class KneeGaitModel:
         near = False  # |G3| small: evaluate to the full tolerances from here on
         total, below, above, retreats = 0, None, None, 0
         good = (self.u.x.array.copy(), [float(c.value) for c in self.c_par], float(self.par[2]))
+        rn, g = sol.residuals(tgt)
+        if self.last_predictor == "cycle" and abs(g[2]) <= ML_NEAR * F:
+            # the predictor is already close (a preconditioned cycle): the joint Newton alone
+            fin = sol.solve(tgt, **{**tols, "max_it": ML_FINISH_MAX_IT})
+            total += fin.iterations
+            if fin.converged:
+                return BorderedResult(True, total, fin.residual_norm, fin.g_residuals, "converged")
+            self.u.x.array[:] = good[0]
+            for c, v in zip(self.c_par, good[1]):
+                c.value = v
         br = sol.solve(tgt, **loose, held=held, max_it=ML_SEARCH_MAX_IT, min_it=1 if self._k_ml is None else 0)
         for _ in range(ML_MAX_EVALUATIONS):
             total += br.iterations
@@ -668,7 +682,15 @@ class KneeGaitModel:
                 self._k_ml = float(sens[0][0, 0])
             if not near and abs(f) <= ML_NEAR * F:
                 near = True
-                br = sol.solve(tgt, **tols, held=held)  # the same t_x to the full tolerances
+                # close to the root the ML response is smooth: one Newton on all unknowns finishes
+                fin = sol.solve(tgt, **{**tols, "max_it": ML_FINISH_MAX_IT})
+                total += fin.iterations
+                if fin.converged:
+                    return BorderedResult(True, total, fin.residual_norm, fin.g_residuals, "converged")
+                self.u.x.array[:] = good[0]
+                for c, v in zip(self.c_par, good[1]):
+                    c.value = v
+                br = sol.solve(tgt, **tols, held=held)  # else: the nested search, to the full tolerances
                 continue
             if near and abs(f) <= tol:
                 return BorderedResult(True, total, br.residual_norm, br.g_residuals, "converged")
@@ -855,7 +877,7 @@ def _field_arrays(model: KneeGaitModel, per_frame: list, loads: list) -> dict:
 def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cycles: int | None = None,
                   progress=None, *, frames: list | None = None, seat_steps: int = 3, degree: int = 1,
                   model: KneeGaitModel | None = None, checkpoint: "GaitCheckpoint | None" = None,
-                  warm_start: dict | None = None) -> KneeGaitResult:
+                  warm_start: dict | None = None, cycle_hints: list | None = None) -> KneeGaitResult:
     """Seat the insert, then run gait cycles until the cumulative micromotion settles.
 
     Parameters
@@ -878,6 +900,10 @@ def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cyc
         depths are carried over, the first cycle's frames are predicted from the last cycle's
         increments, and preconditioning stops as soon as the peak cumulative micromotion is
         within the tolerance of the last cycle before the update.
+    cycle_hints : the committed states ``(u, par)`` at the n_frames + 1 frame ends of a cycle of
+        the same frames on this model's DOF layout (e.g. ``transfer_states`` of a coarser
+        mesh's cycle): the first cycle's frames are then predicted from their increments, as
+        later cycles are from the previous cycle's.
     """
     n_frames = n_frames or cfg.gait.n_frames
     fr = frames if frames is not None else gait_frames(cfg, n_frames)
@@ -914,14 +940,16 @@ def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cyc
             return res
     model.c_ramp.value = 1.0
     model._step_len = None  # the seating ramp is no trend for the gait frames
-    return _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, None)
+    if cycle_hints is not None and len(cycle_hints) != len(fr) + 1:
+        raise ValueError(f"cycle_hints: {len(cycle_hints)} states, expected {len(fr) + 1} (frames + 1)")
+    return _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, None, cycle_hints)
 
 
-def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved):
+def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved, hints=None):
     """The gait cycles of ``run_knee_gait`` from the seated state or from a checkpoint."""
     comm = model.comm
     max_cycles = cycles or cfg.gait.max_preconditioning_cycles
-    prev_peak, prev_states, start_cycle, cs = None, None, 0, None
+    prev_peak, prev_states, start_cycle, cs = None, hints, 0, None
     if saved is not None:
         model.load_state(saved["model"])
         res.records, res.cycles, res.seating = saved["records"], saved["cycles"], saved["seating"]
@@ -1033,6 +1061,27 @@ def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved):
         save(cyc + 1, None)
     res.final_state = {"model": model.state_dict(), "prev_peak": prev_peak, "prev_states": prev_states}
     return res
+
+
+def transfer_states(states: list, src: KneeGaitModel, dst: KneeGaitModel, padding_mm: float = 0.5) -> list:
+    """Committed states ``(u, par)`` of ``src`` interpolated onto ``dst`` (another mesh of the insert).
+
+    u is interpolated at dst's nodes (non-matching interpolation; nodes up to ``padding_mm``
+    outside src's discretised surface take the nearest cell's extrapolation); par (depths, ML)
+    are rigid-body values and carry over. Both models must live on the same communicator.
+    """
+    f_src, f_dst = fem.Function(src.V), fem.Function(dst.V)
+    tdim = dst.msh.topology.dim
+    cells = np.arange(dst.msh.topology.index_map(tdim).size_local, dtype=np.int32)
+    data = fem.create_interpolation_data(dst.V, src.V, cells, padding=padding_mm)
+    out = []
+    for u, par in states:
+        f_src.x.array[:] = u
+        f_src.x.scatter_forward()
+        f_dst.interpolate_nonmatching(f_src, cells, data)
+        f_dst.x.scatter_forward()
+        out.append((f_dst.x.array.copy(), list(par)))
+    return out
 
 
 def save_fields(result: KneeGaitResult, out_dir, cfg: KneeRunConfig) -> list[Path]:
