@@ -877,7 +877,7 @@ def _field_arrays(model: KneeGaitModel, per_frame: list, loads: list) -> dict:
 def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cycles: int | None = None,
                   progress=None, *, frames: list | None = None, seat_steps: int = 3, degree: int = 1,
                   model: KneeGaitModel | None = None, checkpoint: "GaitCheckpoint | None" = None,
-                  warm_start: dict | None = None, cycle_hints: list | None = None) -> KneeGaitResult:
+                  warm_start: dict | None = None) -> KneeGaitResult:
     """Seat the insert, then run gait cycles until the cumulative micromotion settles.
 
     Parameters
@@ -900,10 +900,6 @@ def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cyc
         depths are carried over, the first cycle's frames are predicted from the last cycle's
         increments, and preconditioning stops as soon as the peak cumulative micromotion is
         within the tolerance of the last cycle before the update.
-    cycle_hints : the committed states ``(u, par)`` at the n_frames + 1 frame ends of a cycle of
-        the same frames on this model's DOF layout (e.g. ``transfer_states`` of a coarser
-        mesh's cycle): the first cycle's frames are then predicted from their increments, as
-        later cycles are from the previous cycle's.
     """
     n_frames = n_frames or cfg.gait.n_frames
     fr = frames if frames is not None else gait_frames(cfg, n_frames)
@@ -940,16 +936,14 @@ def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cyc
             return res
     model.c_ramp.value = 1.0
     model._step_len = None  # the seating ramp is no trend for the gait frames
-    if cycle_hints is not None and len(cycle_hints) != len(fr) + 1:
-        raise ValueError(f"cycle_hints: {len(cycle_hints)} states, expected {len(fr) + 1} (frames + 1)")
-    return _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, None, cycle_hints)
+    return _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, None)
 
 
-def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved, hints=None):
+def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved):
     """The gait cycles of ``run_knee_gait`` from the seated state or from a checkpoint."""
     comm = model.comm
     max_cycles = cycles or cfg.gait.max_preconditioning_cycles
-    prev_peak, prev_states, start_cycle, cs = None, hints, 0, None
+    prev_peak, prev_states, start_cycle, cs = None, None, 0, None
     if saved is not None:
         model.load_state(saved["model"])
         res.records, res.cycles, res.seating = saved["records"], saved["cycles"], saved["seating"]
@@ -1061,27 +1055,6 @@ def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved, hints
         save(cyc + 1, None)
     res.final_state = {"model": model.state_dict(), "prev_peak": prev_peak, "prev_states": prev_states}
     return res
-
-
-def transfer_states(states: list, src: KneeGaitModel, dst: KneeGaitModel, padding_mm: float = 0.5) -> list:
-    """Committed states ``(u, par)`` of ``src`` interpolated onto ``dst`` (another mesh of the insert).
-
-    u is interpolated at dst's nodes (non-matching interpolation; nodes up to ``padding_mm``
-    outside src's discretised surface take the nearest cell's extrapolation); par (depths, ML)
-    are rigid-body values and carry over. Both models must live on the same communicator.
-    """
-    f_src, f_dst = fem.Function(src.V), fem.Function(dst.V)
-    tdim = dst.msh.topology.dim
-    cells = np.arange(dst.msh.topology.index_map(tdim).size_local, dtype=np.int32)
-    data = fem.create_interpolation_data(dst.V, src.V, cells, padding=padding_mm)
-    out = []
-    for u, par in states:
-        f_src.x.array[:] = u
-        f_src.x.scatter_forward()
-        f_dst.interpolate_nonmatching(f_src, cells, data)
-        f_dst.x.scatter_forward()
-        out.append((f_dst.x.array.copy(), list(par)))
-    return out
 
 
 def save_fields(result: KneeGaitResult, out_dir, cfg: KneeRunConfig) -> list[Path]:
