@@ -130,14 +130,15 @@ def _strict(max_it, cutbacks):
     return KneeRunConfig.model_validate(d)
 
 
-#: a light first frame (5 Newton iterations) and a large jump (25 iterations from the start)
-JUMP = [(1, Kinematics(0.0, 100.0, 0.0, 0.0)), (2, Kinematics(15.0, 3000.0, -5.0, -6.0)),
+#: a first frame (31 Newton iterations with the free-ML search) and a large jump (more than 60 from
+#: the start: the default budget converges it after one cut-back, 79 iterations in 2 sub-steps)
+JUMP = [(1, Kinematics(0.0, 800.0, 0.0, 0.0)), (2, Kinematics(30.0, 3000.0, -8.0, -8.0)),
         (3, Kinematics(3.0, 1200.0, -1.0, 0.0))]
 
 
 def test_stop_names_the_frame(mesh):
     """A frame that cannot converge stops the run with its name; earlier frames are kept."""
-    res = run_knee_gait(_strict(10, 0), mesh, frames=JUMP[:2], cycles=1)
+    res = run_knee_gait(_strict(40, 0), mesh, frames=JUMP[:2], cycles=1)
     assert res.error is not None
     assert "frame 2" in str(res.error) and "3000.0 N" in str(res.error)
     assert [r.frame for r in res.records] == [1]
@@ -161,7 +162,7 @@ def test_rerun_resumes_from_checkpoint(mesh, tmp_path):
 
     frames = JUMP
     ck = GaitCheckpoint(tmp_path / "ck", key="test")
-    stopped = run_knee_gait(_strict(10, 0), mesh, frames=frames, cycles=1, checkpoint=ck)
+    stopped = run_knee_gait(_strict(40, 0), mesh, frames=frames, cycles=1, checkpoint=ck)
     assert stopped.error is not None and "frame 2" in str(stopped.error)
     assert [r.frame for r in stopped.records] == [1]
     resumed = run_knee_gait(_strict(40, 4), mesh, frames=frames, cycles=1, checkpoint=ck)

@@ -112,7 +112,9 @@ class MeshSection(_Section):
 
 
 class SolverSection(_Section):
-    max_newton_iterations: int = Field(40, ge=1, le=500)
+    max_newton_iterations: int = Field(
+        60, ge=1, le=500, description="Newton iterations per (sub)step; a free-ML knee step counts those "
+        "of all its ML search evaluations")
     newton_rtol: float = Field(1e-9, gt=0, lt=1)
     newton_atol: float = Field(1e-8, gt=0, lt=1)
     force_rtol: float = Field(1e-4, gt=0, lt=0.1, description="force-control tolerance |F - F_target| / F_target")

@@ -635,45 +635,56 @@ class KneeGaitModel:
         tangent predictor of the next evaluation (``add_sensitivity_step``). G3 does not increase
         with t_x (the dish and friction push a displaced femur back), so each evaluation's sign
         bounds the root on one side (``decreasing_root_step``).
-        The search's evaluations are solved to ``ML_SEARCH_TOL`` x F until |G3| <= ML_NEAR x F;
+        ``tols["max_it"]`` bounds the Newton iterations of all evaluations together. The search's
+        evaluations are solved to ``ML_SEARCH_TOL`` x F until |G3| <= ML_NEAR x F;
         from there one Newton on all unknowns (t_x free) finishes to the full tolerances, or, if
         it fails within ``ML_FINISH_MAX_IT`` iterations, the search goes on with evaluations to
         the full tolerances. An evaluation that fails retreats halfway to the last equilibrium
         found. A start from the cycle predictor (a preconditioned cycle) whose ML force is already
-        within ML_NEAR x F goes to the joint Newton directly. (Solving t_x in the same Newton as u oscillated at the 168-372 N
-        swing frames: docs/knee_gait.md.)
+        within ML_NEAR x F goes to the joint Newton directly. (Solving t_x in the same Newton as u
+        oscillated at the 168-372 N swing frames: docs/knee_gait.md.)
         """
         sol, held, tgt = self.solver, [2], self._targets(kin)
-        tol = tols["tol_g"][2]
+        tol, budget = tols["tol_g"][2], tols["max_it"]
         loose = {**tols, "tol_r": ML_SEARCH_TOL * F, "tol_g": [ML_SEARCH_TOL * F] * 3}
-        loose.pop("max_it")
-        near = False  # |G3| small: evaluate to the full tolerances from here on
-        total, below, above, retreats = 0, None, None, 0
-        good = (self.u.x.array.copy(), [float(c.value) for c in self.c_par], float(self.par[2]))
-        rn, g = sol.residuals(tgt)
-        if self.last_predictor == "cycle" and abs(g[2]) <= ML_NEAR * F:
-            # the predictor is already close (a preconditioned cycle): the joint Newton alone
-            fin = sol.solve(tgt, **{**tols, "max_it": ML_FINISH_MAX_IT})
-            total += fin.iterations
-            if fin.converged:
-                return BorderedResult(True, total, fin.residual_norm, fin.g_residuals, "converged")
-            self.u.x.array[:] = good[0]
-            for c, v in zip(self.c_par, good[1]):
+        total = 0
+
+        def newton(opts, cap=None, **kw):  # one bordered Newton within the (sub)step's iteration budget
+            nonlocal total
+            left = budget - total
+            if left <= 0:
+                return BorderedResult(False, 0, float("nan"), (float("nan"),) * 3, "iteration budget spent")
+            r = sol.solve(tgt, **{**opts, "max_it": min(cap or left, left)}, **kw)
+            total += r.iterations
+            return r
+
+        def restore(state):
+            self.u.x.array[:] = state[0]
+            for c, v in zip(self.c_par, state[1]):
                 c.value = v
-        br = sol.solve(tgt, **loose, held=held, max_it=ML_SEARCH_MAX_IT, min_it=1 if self._k_ml is None else 0)
+
+        def done(r):
+            return BorderedResult(True, total, r.residual_norm, r.g_residuals, "converged")
+
+        good = (self.u.x.array.copy(), [float(c.value) for c in self.c_par], float(self.par[2]))
+        if self.last_predictor == "cycle" and abs(sol.residuals(tgt)[1][2]) <= ML_NEAR * F:
+            # a preconditioned cycle's start is close already: the joint Newton alone
+            fin = newton(tols, ML_FINISH_MAX_IT)
+            if fin.converged:
+                return done(fin)
+            restore(good)
+        near, below, above, retreats = False, None, None, 0
+        br = newton(loose, ML_SEARCH_MAX_IT, held=held, min_it=1 if self._k_ml is None else 0)
         for _ in range(ML_MAX_EVALUATIONS):
-            total += br.iterations
             x = float(self.c_par[2].value)
             if not br.converged:
-                if near or retreats >= ML_MAX_RETREATS:
+                if near or retreats >= ML_MAX_RETREATS or total >= budget:
                     break
                 # retreat: halfway back to the last equilibrium found (or the committed ML position)
                 retreats += 1
-                self.u.x.array[:] = good[0]
-                for c, v in zip(self.c_par, good[1]):
-                    c.value = v
+                restore(good)
                 self.c_par[2].value = 0.5 * (x + good[2])
-                br = sol.solve(tgt, **loose, held=held, max_it=ML_SEARCH_MAX_IT)
+                br = newton(loose, ML_SEARCH_MAX_IT, held=held)
                 continue
             f = float(br.g_residuals[2])
             good = (self.u.x.array.copy(), [float(c.value) for c in self.c_par], x)
@@ -683,17 +694,14 @@ class KneeGaitModel:
             if not near and abs(f) <= ML_NEAR * F:
                 near = True
                 # close to the root the ML response is smooth: one Newton on all unknowns finishes
-                fin = sol.solve(tgt, **{**tols, "max_it": ML_FINISH_MAX_IT})
-                total += fin.iterations
+                fin = newton(tols, ML_FINISH_MAX_IT)
                 if fin.converged:
-                    return BorderedResult(True, total, fin.residual_norm, fin.g_residuals, "converged")
-                self.u.x.array[:] = good[0]
-                for c, v in zip(self.c_par, good[1]):
-                    c.value = v
-                br = sol.solve(tgt, **tols, held=held)  # else: the nested search, to the full tolerances
+                    return done(fin)
+                restore(good)
+                br = newton(tols, held=held)  # else: the nested search, to the full tolerances
                 continue
             if near and abs(f) <= tol:
-                return BorderedResult(True, total, br.residual_norm, br.g_residuals, "converged")
+                return done(br)
             if f > 0 and (below is None or x > below[0]):
                 below = (x, f)
             if f < 0 and (above is None or x < above[0]):
@@ -701,8 +709,7 @@ class KneeGaitModel:
             x_new = decreasing_root_step(x, f, self._k_ml, below, above, ML_MAX_STEP_MM)
             if not (sens is not None and sol.add_sensitivity_step(held, [x_new - x])):
                 self.c_par[2].value = x_new
-            br = sol.solve(tgt, **tols, held=held) if near else \
-                sol.solve(tgt, **loose, held=held, max_it=ML_SEARCH_MAX_IT)
+            br = newton(tols, held=held) if near else newton(loose, ML_SEARCH_MAX_IT, held=held)
         else:
             return BorderedResult(False, total, br.residual_norm, br.g_residuals, "ML position not found")
         return BorderedResult(False, total, br.residual_norm, br.g_residuals, br.reason)
