@@ -235,3 +235,26 @@ def test_free_femur_ml_reaches_ml_force_equilibrium(mesh, run_cocr):
     assert held.error is None, held.error
     assert all(r.ml_translation_mm == 0.0 for r in held.records)
     assert max(abs(r.ml_force_residual_n) for r in held.records) > 1e-3  # ... held by an ML reaction
+
+def test_ml_force_sensitivity_of_the_equilibrium_matches_a_finite_difference(mesh):
+    """dG3/dt_x from the Schur complement of the contact tangent (the free-ML search's Newton slope)
+    equals the change of the ML force between two equilibria with the femur held 1 um apart."""
+    from tkrwear_cli.fem.knee_gait import KneeGaitModel
+
+    model = KneeGaitModel(_cfg(), mesh, prefix="tkw_ml_fd_")
+    run_knee_gait(_cfg(), mesh, frames=FRAMES[:2], cycles=1, model=model)  # committed at 2000 N
+    kin = FRAMES[1][1]
+    model.set_target(kin)
+    sol, tgt = model.solver, model._targets(kin)
+    opts = dict(tol_r=1e-9 * kin.axial_force_n, tol_g=[1e-9 * kin.axial_force_n] * 3, max_it=30, held=[2],
+                on_singular=model.recontact_step)
+    x0 = float(model.c_par[2].value)
+    res0 = sol.solve(tgt, **opts, min_it=1)
+    slope = sol.reduced_sensitivity([2])[0][0, 0]
+    h = 1e-3
+    model.c_par[2].value = x0 + h
+    res1 = sol.solve(tgt, **opts, min_it=1)
+    assert res0.converged and res1.converged
+    fd = (res1.g_residuals[2] - res0.g_residuals[2]) / h
+    assert slope < 0  # the dish pushes a displaced femur back
+    assert slope == pytest.approx(fd, rel=0.05), (slope, fd)

@@ -117,7 +117,7 @@ def test_deformable_knee_gait_through_the_cli(tmp_path):
        "--set", "gait.n_frames=12", "--set", "gait.max_preconditioning_cycles=2")
     # a Newton budget too small for the first frame (16 iterations; the seating needs 8): the run stops,
     # naming the frame, and keeps the seated state; mid-cycle resumption: tests/test_knee_gait.py
-    stop = tk("simulate", "--run", r, "--set", "solver.max_newton_iterations=9", "--set", "solver.max_cutbacks=0",
+    stop = tk("simulate", "--run", r, "--set", "solver.max_newton_iterations=12", "--set", "solver.max_cutbacks=0",
               ok=False)
     assert stop.returncode == 2 and "did not converge" in stop.stderr and "rerun" in stop.stderr, stop.stderr
     assert not (r / "simulate").exists() and any((r / "simulate.partial").iterdir())

@@ -86,6 +86,11 @@ def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict
         "cumulative_backside_max_um": float(cum.max(initial=0.0)), "cumulative_backside_mean_um": float(cum.mean()),
         "max_force_residual_n": max(abs(r.force_residual_n) for r in res.records),
         "max_moment_residual_nmm": max(abs(r.moment_residual_nmm) for r in res.records),
+        "femur_ml": cfg.gait.femur_ml,
+        "max_ml_force_residual_n": max(abs(r.ml_force_residual_n) for r in res.records),
+        "femur_ml_travel_mm": float(np.ptp([r.ml_translation_mm for r in last_recs])),
+        "ml_note": "femur_ml free: ML position found by ML force equilibrium (max_ml_force_residual_n is its "
+                   "residual); fixed: held at 0 (max_ml_force_residual_n is the ML reaction that holds it)",
         "micromotion_note": "AP/ML = range over the last cycle of the insert's motion at the seed 3.3.1 points "
                             "relative to the tray; cumulative = sliding summed over frames in contact",
     }
