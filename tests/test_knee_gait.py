@@ -238,7 +238,9 @@ def test_free_femur_ml_reaches_ml_force_equilibrium(mesh, run_cocr):
 
 def test_ml_force_sensitivity_of_the_equilibrium_matches_a_finite_difference(mesh):
     """dG3/dt_x from the Schur complement of the contact tangent (the free-ML search's Newton slope)
-    equals the change of the ML force between two equilibria with the femur held 1 um apart."""
+    equals the change of the ML force between two equilibria with the femur held 0.01 um apart (below the
+    0.1 um friction regularisation, so that both sit on the same branch of the regularised Coulomb law;
+    measured: -18186 against -18182 N/mm)."""
     from tkrwear_cli.fem.knee_gait import KneeGaitModel
 
     model = KneeGaitModel(_cfg(), mesh, prefix="tkw_ml_fd_")
@@ -251,10 +253,10 @@ def test_ml_force_sensitivity_of_the_equilibrium_matches_a_finite_difference(mes
     x0 = float(model.c_par[2].value)
     res0 = sol.solve(tgt, **opts, min_it=1)
     slope = sol.reduced_sensitivity([2])[0][0, 0]
-    h = 1e-3
+    h = 1e-5
     model.c_par[2].value = x0 + h
     res1 = sol.solve(tgt, **opts, min_it=1)
     assert res0.converged and res1.converged
     fd = (res1.g_residuals[2] - res0.g_residuals[2]) / h
     assert slope < 0  # the dish pushes a displaced femur back
-    assert slope == pytest.approx(fd, rel=0.05), (slope, fd)
+    assert slope == pytest.approx(fd, rel=1e-3), (slope, fd)
