@@ -30,12 +30,12 @@ def test_identified_clearance_is_the_minimiser_of_the_quadratic_on_linear_sweeps
     assert rev == got
 
 
-def test_the_micromotion_sweep_gives_0315_mm():
-    # J2, polished CoCr, h 2.5 mm: benchmarks/out/knee_micromotion.md pin sweep (model output)
+def test_the_micromotion_sweep_gives_034_mm():
+    # J2, polished CoCr, h 2.5 mm, femur ML free: benchmarks/out/knee_micromotion.md pin sweep (model output)
     c = [0.0, 0.1, 0.2, 0.3, 0.4]
-    med = [144.7, 165.0, 280.2, 401.5, 556.3]
-    lat = [108.2, 122.1, 236.6, 359.5, 508.2]
-    assert identify_clearance(c, med, lat, MEASURED) == pytest.approx(0.315, abs=1e-9)
+    med = [126.0, 144.0, 259.8, 375.1, 510.6]
+    lat = [86.31, 104.4, 218.2, 333.3, 467.0]
+    assert identify_clearance(c, med, lat, MEASURED) == pytest.approx(0.34, abs=1e-9)
 
 
 @pytest.mark.parametrize("args", [
