@@ -9,7 +9,6 @@ difference checks ``reduced_sensitivity`` to round-off.
 
 import math
 
-import numpy as np
 import pytest
 
 import dolfinx_solver  # noqa: F401  (before dolfinx)
