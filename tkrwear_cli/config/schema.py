@@ -120,6 +120,9 @@ class SolverSection(_Section):
     force_rtol: float = Field(1e-4, gt=0, lt=0.1, description="force-control tolerance |F - F_target| / F_target")
     max_force_iterations: int = Field(25, ge=1, le=200)
     max_cutbacks: int = Field(4, ge=0, le=20)
+    prefer_cycle_predictor: bool = Field(
+        True, description="knee gait: start a frame from the previous cycle's increment without evaluating "
+        "the other predictors (docs/knee_gait.md)")
     line_search: Literal["bt", "basic", "l2"] = "bt"
 
 

@@ -398,6 +398,7 @@ class KneeGaitModel:
         self.last_predictor = ""
         self._u_ref = None  # backside/periphery displacement at the start of the cycle
         self._k_ml = None  # dG3/dt_x (N/mm) of the last equilibrium (free ML)
+        self.start_residuals = None  # (|R|, G - g) of the last predicted start, when evaluated
 
     # ------------------------------------------------------------------ measurement points
     def _setup_points(self):
@@ -585,8 +586,17 @@ class KneeGaitModel:
 
         Candidates: ``geometric`` (each condyle keeps its deepest penetration, u unchanged),
         ``secant`` (the last step continued) and ``cycle`` (the previous cycle's increment
-        of this frame). Returns the name of the one taken.
+        of this frame). Returns the name of the one taken. With a ``cycle`` candidate (a
+        preconditioned cycle, or a warm start) that one is taken without evaluating the others
+        when its residuals are finite: it is the only one that knows the frame's deformation
+        increment. ``self.start_residuals`` keeps the taken start's (|R|, G - g) when known.
         """
+        self.start_residuals = None
+        if self.cfg.solver.prefer_cycle_predictor and step_len is not None and self.apply_hint(step_len):
+            rn, g = self.solver.residuals(self._targets(kin))
+            if np.isfinite(self.solver._merit(rn, g)):
+                self.start_residuals = (rn, g)
+                return "cycle"
         cands = {}
         for name, setter in (("cycle", self.apply_hint), ("secant", self.extrapolate)):
             if step_len is not None and setter(step_len):
@@ -667,7 +677,8 @@ class KneeGaitModel:
             return BorderedResult(True, total, r.residual_norm, r.g_residuals, "converged")
 
         good = (self.u.x.array.copy(), [float(c.value) for c in self.c_par], float(self.par[2]))
-        if self.last_predictor == "cycle" and abs(sol.residuals(tgt)[1][2]) <= ML_NEAR * F:
+        g0 = self.start_residuals[1] if self.start_residuals is not None else sol.residuals(tgt)[1]
+        if self.last_predictor == "cycle" and abs(g0[2]) <= ML_NEAR * F:
             # a preconditioned cycle's start is close already: the joint Newton alone
             fin = newton(tols, ML_FINISH_MAX_IT)
             if fin.converged:
