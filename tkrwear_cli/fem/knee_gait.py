@@ -399,6 +399,7 @@ class KneeGaitModel:
         self._u_ref = None  # backside/periphery displacement at the start of the cycle
         self._k_ml = None  # dG3/dt_x (N/mm) of the last equilibrium (free ML)
         self.start_residuals = None  # (|R|, G - g) of the last predicted start, when evaluated
+        self.hint_preferred = True  # the hint is this geometry's own previous cycle (prefer_cycle_predictor)
 
     # ------------------------------------------------------------------ measurement points
     def _setup_points(self):
@@ -586,13 +587,14 @@ class KneeGaitModel:
 
         Candidates: ``geometric`` (each condyle keeps its deepest penetration, u unchanged),
         ``secant`` (the last step continued) and ``cycle`` (the previous cycle's increment
-        of this frame). Returns the name of the one taken. With a ``cycle`` candidate (a
-        preconditioned cycle, or a warm start) that one is taken without evaluating the others
-        when its residuals are finite: it is the only one that knows the frame's deformation
-        increment. ``self.start_residuals`` keeps the taken start's (|R|, G - g) when known.
+        of this frame). Returns the name of the one taken. With a ``cycle`` candidate from this
+        geometry's previous cycle (``hint_preferred``; not a warm start's first cycle) that one
+        is taken without evaluating the others when its residuals are finite: it is the only one
+        that knows the frame's deformation increment. ``self.start_residuals`` keeps the taken start's (|R|, G - g) when known.
         """
         self.start_residuals = None
-        if self.cfg.solver.prefer_cycle_predictor and step_len is not None and self.apply_hint(step_len):
+        if (self.cfg.solver.prefer_cycle_predictor and self.hint_preferred and step_len is not None
+                and self.apply_hint(step_len)):
             rn, g = self.solver.residuals(self._targets(kin))
             if np.isfinite(self.solver._merit(rn, g)):
                 self.start_residuals = (rn, g)
@@ -994,6 +996,8 @@ def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved):
             if prev_states is not None:
                 (u1, d1), (u0, d0) = prev_states[i + 1], prev_states[i]
                 model.hint = (u1 - u0, [a - b for a, b in zip(d1, d0)])
+                # a warm start's first cycle has the hints of another geometry: let the merit choose
+                model.hint_preferred = not (res.warm_started and cyc == 0)
             kin_start, par_start = model.kin, list(model.par)
             ua0 = model._sample(model.s_art, model.u_old)
             ub0 = model._sample(model.s_back, model.u_old)
