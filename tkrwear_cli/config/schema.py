@@ -121,8 +121,8 @@ class SolverSection(_Section):
     max_force_iterations: int = Field(25, ge=1, le=200)
     max_cutbacks: int = Field(4, ge=0, le=20)
     prefer_cycle_predictor: bool = Field(
-        True, description="knee gait: start a frame from the previous cycle's increment without evaluating "
-        "the other predictors (docs/knee_gait.md)")
+        True, description="knee gait with free femur ML: start a frame from the previous cycle's increment "
+        "without evaluating the other predictors (docs/knee_gait.md)")
     line_search: Literal["bt", "basic", "l2"] = "bt"
 
 

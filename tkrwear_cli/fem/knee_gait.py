@@ -587,14 +587,15 @@ class KneeGaitModel:
 
         Candidates: ``geometric`` (each condyle keeps its deepest penetration, u unchanged),
         ``secant`` (the last step continued) and ``cycle`` (the previous cycle's increment
-        of this frame). Returns the name of the one taken. With a ``cycle`` candidate from this
-        geometry's previous cycle (``hint_preferred``; not a warm start's first cycle) that one
-        is taken without evaluating the others when its residuals are finite: it is the only one
-        that knows the frame's deformation increment. ``self.start_residuals`` keeps the taken start's (|R|, G - g) when known.
+        of this frame). Returns the name of the one taken. With free ML and a ``cycle`` candidate
+        from this geometry's previous cycle (``hint_preferred``; not a warm start's first cycle)
+        that one is taken without evaluating the others when its residuals are finite: it is the
+        only one that knows the frame's deformation increment (with ML held it cost more
+        iterations: docs/knee_gait.md). ``self.start_residuals`` keeps the taken start's (|R|, G - g) when known.
         """
         self.start_residuals = None
-        if (self.cfg.solver.prefer_cycle_predictor and self.hint_preferred and step_len is not None
-                and self.apply_hint(step_len)):
+        if (self.cfg.solver.prefer_cycle_predictor and self.ml_free and self.hint_preferred
+                and step_len is not None and self.apply_hint(step_len)):
             rn, g = self.solver.residuals(self._targets(kin))
             if np.isfinite(self.solver._merit(rn, g)):
                 self.start_residuals = (rn, g)
