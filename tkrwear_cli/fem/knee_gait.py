@@ -63,7 +63,7 @@ LOCK_TAGS = (SurfaceTag.LOCK_DOVETAIL_MEDIAL, SurfaceTag.LOCK_DOVETAIL_LATERAL, 
 ML_TOL = 5e-6  #: |G3| <= ML_TOL x F: the femur's ML force equilibrium (free ML)
 ML_MAX_EVALUATIONS = 25  #: equilibrium solves per (sub)step in the search for the ML position
 ML_SEARCH_TOL = 1e-3  #: x F: equilibrium tolerance of the ML search's evaluations while |G3| > ML_NEAR x F
-ML_NEAR = 1e-2  #: x F: below this |G3|, the ML search's evaluations are solved to the full tolerances
+ML_NEAR = 1e-2  #: x F: below this |G3|, the joint Newton on all unknowns finishes the ML search
 ML_SEARCH_MAX_IT = 15  #: Newton iterations of one ML search evaluation before it retreats
 ML_MAX_RETREATS = 3  #: failed ML search evaluations (each retreats halfway) before the step is cut back
 ML_FINISH_MAX_IT = 8  #: iterations of the joint Newton on (u, depths, t_x) that finishes the ML search
@@ -591,7 +591,8 @@ class KneeGaitModel:
         from this geometry's previous cycle (``hint_preferred``; not a warm start's first cycle)
         that one is taken without evaluating the others when its residuals are finite: it is the
         only one that knows the frame's deformation increment (with ML held it cost more
-        iterations: docs/knee_gait.md). ``self.start_residuals`` keeps the taken start's (|R|, G - g) when known.
+        iterations: docs/knee_gait.md). ``self.start_residuals`` keeps the taken start's
+        (|R|, G - g) when known.
         """
         self.start_residuals = None
         if (self.cfg.solver.prefer_cycle_predictor and self.ml_free and self.hint_preferred
