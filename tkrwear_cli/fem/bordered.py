@@ -183,7 +183,7 @@ class BorderedNewton:
                     S[i, j] += self.vC[i].dot(self.z[j + 1])
             self.last_tangent = S.copy()
             dp = np.zeros(self.m)
-            live = np.abs(np.diag(S)) > 1e-12 * max(np.abs(S).max(initial=0.0), 1e-300)
+            live = _live_pivots(S)
             live[held] = False
             if not np.all(live[act]) and on_singular is None:
                 return BorderedResult(False, it, rn, tuple(g), "singular border (parameter without effect)")
@@ -241,7 +241,8 @@ class BorderedNewton:
         h = sorted(int(j) for j in held)
         a = [j for j in range(self.m) if j not in h]
         dpa = np.zeros((len(a), len(h)))
-        live = [k for k, j in enumerate(a) if abs(S[j, j]) > 1e-12 * max(np.abs(S).max(initial=0.0), 1e-300)]
+        pivots = _live_pivots(S)
+        live = [k for k, j in enumerate(a) if pivots[j]]
         if live:  # a free unknown without effect (a condyle out of contact) does not move
             al = [a[k] for k in live]
             try:
@@ -275,6 +276,11 @@ class BorderedNewton:
         for k, j in enumerate(a):
             self.params[j].value = float(self.params[j].value) + dpa[k]
         return True
+
+
+def _live_pivots(S: np.ndarray) -> np.ndarray:
+    """Which unknowns of the Schur matrix S have an effect (a non-vanishing diagonal pivot)."""
+    return np.abs(np.diag(S)) > 1e-12 * max(np.abs(S).max(initial=0.0), 1e-300)
 
 
 def decreasing_root_step(x: float, f: float, dfdx: float | None, below, above, max_step: float) -> float:
