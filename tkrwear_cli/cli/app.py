@@ -65,15 +65,20 @@ def predict(run: Path = RUN,
 @app.command()
 def diagnose(run: Path = RUN,
              measured: Path = typer.Option(..., "--measured", help="measured-data CSV (docs/data.md)"),
-             effect: Optional[list[str]] = typer.Option(None, "--effect", help="restrict the candidate effects")):
-    """Close the loop: residual of RUN/predict against MEASURED, effects justified by the data.
+             effect: Optional[list[str]] = typer.Option(None, "--effect", help="restrict the candidate effects"),
+             suggest: str = typer.Option("simulate", "--suggest", help="next-test ranking when candidates are "
+                                         "ambiguous: simulate (IE x2, load x0.6, AP x1.5 on the run's model, plus "
+                                         "measurement and duration), measurement (no simulation) or none"),
+             n_boot: int = typer.Option(200, "--n-boot", min=20, help="implant bootstrap replicates of the band")):
+    """Close the loop: calibrate, select effects by out-of-sample skill, predict with a band.
 
-    Writes RUN/diagnose/ (summary.json with error_before, selected_effects, candidates,
-    error_after, unexplained; report.md; plots; effects.toml for `predict`).
+    Writes RUN/diagnose/ (summary.json with calibration, out_of_sample, candidates,
+    selected_effects, ambiguous, prediction, next_test, next_steps; report.md; plots;
+    effects.toml for `predict`).
     """
     from tkrwear_cli.stages.diagnose import run_diagnose_stage
 
-    run_diagnose_stage(run, measured, effect)
+    run_diagnose_stage(run, measured, effect, suggest=suggest, n_boot=n_boot)
 
 
 @app.command()

@@ -120,7 +120,7 @@ def parse_effects_fragment(fragment) -> dict[str, dict]:
         if not isinstance(entry, dict):
             raise TkrwearError(f"{_where(name)}: is a {type(entry).__name__}; expected a table of parameter values")
         eff = EFFECTS[name]
-        params = {p.name: p for p in eff.params}
+        params = {p.name: p for p in eff.all_params}
         refs = reference_keys(eff)
         clean = {}
         for key, val in entry.items():
@@ -156,8 +156,8 @@ def parse_effects_fragment(fragment) -> dict[str, dict]:
 def effect_fit_of(name: str, table: dict) -> EffectFit:
     """The :class:`EffectFit` a validated table stands for (neutral values for parameters not given)."""
     eff = EFFECTS[name]
-    values = {p.name: table.get(p.name, p.neutral) for p in eff.params}
-    fitted = tuple(p.name for p in eff.params if p.name in table)
+    values = {p.name: table.get(p.name, p.neutral) for p in eff.all_params}
+    fitted = tuple(p.name for p in eff.all_params if p.name in table)
     refs = {k: v for k, v in table.items() if k not in values}
     return EffectFit(effect=name, values=values, se={n: float("nan") for n in fitted}, fitted=fitted, refs=refs,
                      cost=float("nan"), n_rows=0)

@@ -1,27 +1,46 @@
-"""Close the loop with measured data: residual, structure, effect selection, report.
+"""Close the loop with measured data: calibrate, test effects out of sample, predict with a band.
 
-:func:`run_diagnose` joins measured rows to the predictions, measures the error and the
-structure of the residual, selects effects the model lacks
-(:mod:`tkrwear_cli.loop.selection`), and reports the error after and whether structure
-remains. :func:`write_report` writes ``summary.json``, ``report.md`` and plots.
+:func:`run_diagnose` joins measured rows to the predictions and
+
+1. calibrates the model's level per surface (:mod:`tkrwear_cli.loop.level`): a factor, not an
+   effect; the error is reported raw and after calibration;
+2. selects effects by out-of-sample skill against the calibrated model and the data-only
+   baselines (:mod:`tkrwear_cli.loop.selection`), saying when candidates of different mechanisms
+   cannot be told apart (``ambiguous``);
+3. reports the out-of-sample table (:func:`~tkrwear_cli.loop.selection.skill_table`), the
+   prediction of every interval and its extrapolation with a 90 % band (:mod:`tkrwear_cli.loop.band`)
+   and, for an ambiguity, the test that would separate it (:mod:`tkrwear_cli.loop.next_test`).
+
+:func:`tkrwear_cli.loop.report.write_report` writes ``summary.json``, ``report.md`` and plots.
 """
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import numpy as np
 
-from tkrwear_cli.io.atomic import write_json, write_text
 from tkrwear_cli.io.measured import MeasuredData
+from tkrwear_cli.loop.band import prediction_band, target_rows
 from tkrwear_cli.loop.effects import EFFECTS, interpret, to_toml
+from tkrwear_cli.loop.level import level_meaning, surface_transfer
+from tkrwear_cli.loop.models import Stack
+from tkrwear_cli.loop.next_test import measurement_conditions, rank_conditions
 from tkrwear_cli.loop.predictions import LoopData, Predictions, join
-from tkrwear_cli.loop.selection import BIC_MARGIN, select_effects
+from tkrwear_cli.loop.selection import AMBIGUOUS_DBIC, select_effects, skill_table
 from tkrwear_cli.loop.stats import error_summary, structure_tests
 
 UNEXPLAINED_ALPHA = 0.01
-INDISTINGUISHABLE_DBIC = 2.0
+
+#: what would separate two mechanisms, by pair (order-free)
+SEPARATING_MEASUREMENT = {
+    frozenset({"cycle_dependence", "fluid_absorption"}):
+        "measure some inserts dimensionally (CMM or micro-CT) beside weighing, or run a loaded soak control: "
+        "fluid uptake biases only the weighed volumes, a wear-in changes the wear itself",
+    frozenset({"cycle_dependence", "creep"}):
+        "weigh the dimensionally measured inserts too: creep is read as wear only by dimensional methods",
+    frozenset({"fluid_absorption", "creep"}): "measure some inserts both ways (weighed and dimensional)",
+    frozenset({"pressure_dependence", "cross_shear_dependence"}):
+        "a test condition that changes pressure without cross-shear (axial load x 0.6 at the ISO kinematics)",
+}
 
 
 def _clean(o):
@@ -39,284 +58,178 @@ def _clean(o):
     return o
 
 
-def _candidate_record(ev: dict, round_no: int, accepted: bool) -> dict:
-    rec = {"name": ev["name"], "mechanism": ev["mechanism"], "round": round_no, "accepted": accepted,
-           "justified": ev["justified"], "reason": ev["reason"]}
-    if "fit" in ev:
-        fit = ev["fit"]
+def _candidate_record(ev: dict, round_no: int, accepted: str | None) -> dict:
+    rec = {k: ev.get(k) for k in ("name", "mechanism", "split", "justified", "reason", "bic", "delta_bic",
+                                  "oos_rms_pct", "current_oos_rms_pct", "baseline", "baseline_oos_rms_pct",
+                                  "vs_current", "vs_baseline", "skill_vs_baseline")}
+    rec.update(round=round_no, accepted=ev["name"] == accepted)
+    if "fitted" in ev:
+        fit = dict(ev["fitted"].fits)[ev["name"]]
         rec["params"] = {n: {"value": fit.values[n], "se": fit.se[n]} for n in fit.fitted}
-        rec.update({k: ev[k] for k in ("bic", "delta_bic", "aicc", "delta_aicc", "loglik")})
-        rec["cv"] = ev["cv"]
-    if ev["justified"] and not accepted:
-        rec["reason"] += "; justified but another candidate had the lower BIC this round"
     return rec
 
 
-def _significant(tests: list[dict]) -> list[dict]:
-    return [t for t in tests if t["p_holm"] < UNEXPLAINED_ALPHA]
+def _separating(mechs) -> list[str]:
+    out = []
+    for a, b in {frozenset(p) for p in ((x, y) for x in mechs for y in mechs if x != y)}:
+        out.append(SEPARATING_MEASUREMENT.get(frozenset({a, b}), f"a test condition where {a} and {b} "
+                                                               f"predict different volumes (see next_test)"))
+    return sorted(set(out))
 
 
-def run_diagnose(measured: MeasuredData, predictions: Predictions, effects: tuple[str, ...] | None = None,
-                 max_rounds: int = 4) -> dict:
-    """Diagnose a prediction against measured data.
+def _cannot_decide(rows: LoopData, sel: dict, evals_by_name: dict) -> list[str]:
+    out = []
+    n_int = len(np.unique(np.round(rows.interval_start_mc, 9)))
+    conds = sorted(set(rows.condition))
+    meas = sorted(set(rows.measurement))
+    if rows.coupled_surfaces:
+        out.append(f"the backside rows are {rows.coupling_ratio:.4f} x the articular rows in every one of the "
+                   f"{rows.n_rows // 2} cells (one weighed number split by a rule): the backside level is that rule, "
+                   f"not a measurement, and no backside-specific effect can be identified")
+    if len(conds) == 1:
+        out.append(f"one test condition ('{conds[0]}'): pressure and cross-shear dependence cannot be tested out of "
+                   f"sample (they vary only with cycles here)")
+    if meas == ["gravimetric"]:
+        fl, cy = evals_by_name.get("fluid_uptake"), [evals_by_name.get(n) for n in ("run_in", "wear_in", "cycle_drift")]
+        cy = [c for c in cy if c and "bic" in c]
+        if fl and "bic" in fl and cy:
+            b = min(cy, key=lambda c: c["bic"])
+            out.append(f"all {rows.n_rows} rows are weighed: fluid uptake and {b['name']} differ here by delta-BIC "
+                       f"{fl['bic'] - b['bic']:+.1f} and out-of-sample RMSE {fl['oos_rms_pct']:.1f} % vs "
+                       f"{b['oos_rms_pct']:.1f} %; creep cannot be seen")
+        else:
+            out.append(f"all {rows.n_rows} rows are weighed: creep cannot be seen")
+    if n_int < 4:
+        out.append(f"{n_int} intervals: a cycle law with 3 parameters is barely determined")
+    for grp in sel["ambiguous"]:
+        mechs = sorted({EFFECTS[n].mechanism for n in grp})
+        out.append(f"ambiguous: {', '.join(grp)} ({', '.join(mechs)}) explain these data within their uncertainty")
+    return out
+
+
+def run_diagnose(measured: MeasuredData, predictions: Predictions, effects=None, max_rounds: int = 3,
+                 law: str | None = None, law_params: dict | None = None, conditions: dict | None = None,
+                 n_boot: int = 200, seed: int = 0) -> dict:
+    """Diagnose a prediction against measured data (module docstring).
 
     Parameters
     ----------
-    measured : MeasuredData
-    predictions : Predictions
+    measured, predictions
         Joined by (surface, implant, condition, interval); implant ``all``/``mean`` broadcast.
+        Prediction rows beyond the measured intervals (to ``wear.total_mc``) are the extrapolation.
     effects : tuple of str, optional
-        Names from :data:`tkrwear_cli.loop.effects.EFFECTS` (default: all).
-    max_rounds : int
-        Upper bound on accepted effects.
-
-    Returns
-    -------
-    dict (JSON-ready)
-        ``error_before``/``error_after`` (:func:`~tkrwear_cli.loop.stats.error_summary`),
-        ``structure_before``/``structure_after`` (tests with statistic, p and Holm p),
-        ``candidates`` (every evaluation with score, accepted or not and why),
-        ``selected_effects`` (name, mechanism, parameters +- SE, physical meaning, TOML),
-        ``unexplained`` (a structure test with Holm p < 0.01 remains) and
-        ``unexplained_structure``, ``cannot_decide`` (what the data cannot tell apart),
-        ``config_toml`` and the per-row table ``rows`` used by the plots.
+        Candidate names from :data:`tkrwear_cli.loop.effects.EFFECTS` (default: all).
+    law, law_params
+        The wear law and its parameters, to say what the calibration means for its constants.
+    conditions : dict or callable, optional
+        Extra test conditions for the next-test ranking: name -> (target rows, model volumes, text),
+        or a function of the joined rows returning that dict (called only when there is an ambiguity).
+    n_boot, seed
+        Bootstrap replicates over implants for the band.
     """
     rows = join(measured, predictions)
-    return diagnose_rows(rows, effects=effects, max_rounds=max_rounds)
+    base = rows.predicted_mm3
+    sel = select_effects(rows, base, effects, max_rounds=max_rounds)
+    final = sel["stack"]
+    fitted = sel["fitted"]
+    calibrated = Stack().fit(rows, base)
+    cal_pred = calibrated(rows, base)
+    after = fitted(rows, base)
 
-
-def diagnose_rows(rows: LoopData, effects: tuple[str, ...] | None = None, max_rounds: int = 4) -> dict:
-    """:func:`run_diagnose` on already joined rows."""
-    before = rows.predicted_mm3
-    sel = select_effects(rows, effects, max_rounds=max_rounds)
-    after = sel["prediction"]
-    tests_before = structure_tests(rows, before)
-    tests_after = structure_tests(rows, after)
-    remaining = _significant(tests_after)
-
-    candidates = []
+    candidates, evals_by_name = [], {}
     for rd in sel["rounds"]:
         for ev in rd["candidates"]:
-            candidates.append(_candidate_record(ev, rd["round"], ev["name"] == rd["accepted"]))
-
+            candidates.append(_candidate_record(ev, rd["round"], rd["accepted"]))
+            evals_by_name.setdefault(ev["name"], ev)
     selected = []
-    for eff, fit in sel["accepted"]:
+    for name, fit in fitted.fits:
+        eff = EFFECTS[name]
         selected.append({
-            "name": eff.name, "mechanism": eff.mechanism, "kind": eff.kind, "equation": eff.equation,
+            "name": name, "mechanism": eff.mechanism, "kind": eff.kind, "equation": eff.equation,
             "params": {n: {"value": fit.values[n], "se": fit.se[n], "unit": eff.param(n).unit,
                            "meaning": eff.param(n).meaning} for n in fit.fitted},
-            "references": fit.refs,
-            "meaning": interpret(eff, fit),
-            "physics": eff.physics,
-            "literature": list(eff.literature),
-            "toml": to_toml(eff, fit),
-        })
+            "references": fit.refs, "meaning": interpret(eff, fit), "physics": eff.physics,
+            "literature": list(eff.literature), "toml": to_toml(eff, fit),
+            "same_mechanism_forms": sel["forms"].get(name, []),
+            "fitted_on": "all measured rows (in sample); its skill is in out_of_sample"})
+    ambiguous = []
+    for grp in sel["ambiguous"]:
+        evs = [evals_by_name[n] for n in grp]
+        mechs = sorted({e["mechanism"] for e in evs})
+        ambiguous.append({"candidates": [{"name": e["name"], "mechanism": e["mechanism"], "bic": e["bic"],
+                                          "oos_rms_pct": e["oos_rms_pct"], "split": e["split"]} for e in evs],
+                          "mechanisms": mechs, "rule": f"out-of-sample RMSE within SE or |delta-BIC| < {AMBIGUOUS_DBIC:g}",
+                          "would_separate": _separating(mechs)})
 
-    cannot = []
-    if rows.coupled_surfaces:
-        cannot.append(
-            f"backside rows are {rows.coupling_ratio:.4f} x the articular rows for every implant and interval "
-            "(one gravimetric number split by a fixed rule, the thesis's 80/20): the backside carries no "
-            "independent information, each copy is weighted 1/2, and surface-specific effects (a backside "
-            "wear mode, a backside trend) are unidentifiable; any fitted backside factor only restates the split")
-    for rd in sel["rounds"]:
-        if rd["accepted"] is None:
-            continue
-        win = next(e for e in rd["candidates"] if e["name"] == rd["accepted"])
-        close = [e for e in rd["candidates"] if e["name"] != win["name"] and "bic" in e
-                 and e["bic"] - win["bic"] < INDISTINGUISHABLE_DBIC]
-        if close:
-            cannot.append(
-                f"round {rd['round']}: {win['name']} ({win['mechanism']}) is not distinguishable from "
-                + ", ".join(f"{e['name']} ({e['mechanism']}, delta-BIC {e['bic'] - win['bic']:+.1f})" for e in close)
-                + f" (within {INDISTINGUISHABLE_DBIC:g} BIC)")
-    meas = set(rows.measurement)
-    if meas == {"gravimetric"}:
-        cannot.append("all rows are gravimetric: a decaying fluid-uptake bias and a wear-in of the true wear rate "
-                      "differ only in shape (additive vs multiplicative), and creep cannot be seen")
-    for cov in ("mean_pressure_mpa", "mean_cross_shear"):
-        reason = EFFECTS["pressure_power" if cov == "mean_pressure_mpa" else "cross_shear_power"].availability(rows)
-        if reason:
-            cannot.append(f"{cov}: {reason}")
+    remaining = [t for t in structure_tests(rows, after) if t["p_holm"] < UNEXPLAINED_ALPHA]
+    if sel["ambiguous"]:
+        # an ambiguous group explains the data only if its leader leaves no structure either
+        lead = Stack(final.effects + (sel["ambiguous"][0][0],)).fit(rows, base)(rows, base)
+        remaining = [t for t in structure_tests(rows, lead) if t["p_holm"] < UNEXPLAINED_ALPHA]
+    meas_kind = max(set(rows.measurement), key=list(rows.measurement).count)
+    surfaces = sorted(set(rows.surface))
+    targets, tbase = target_rows(predictions, "default" if "default" in set(rows.condition) else rows.condition[0],
+                                 meas_kind, surfaces)
+    band = prediction_band(rows, base, final, targets, tbase, n_boot=n_boot, seed=seed)
+    band_cal = prediction_band(rows, base, Stack(), targets, tbase, n_boot=n_boot, seed=seed)
 
-    toml = "\n".join(s["toml"] for s in selected)
+    next_test = []
+    if ambiguous:
+        conds = measurement_conditions(rows, base)
+        beyond = targets.interval_start_mc >= band["last_measured_mc"] - 1e-9
+        if beyond.any():
+            conds[f"cycles_to_{targets.interval_end_mc.max():g}_mc"] = (
+                targets.subset(beyond), tbase[beyond],
+                f"continue the test beyond {band['last_measured_mc']:g} Mc to {targets.interval_end_mc.max():g} Mc")
+        conds.update((conditions(rows) if callable(conditions) else conditions) or {})
+        grp = ambiguous[0]["candidates"]
+        cand = {c["name"]: Stack(final.effects + (c["name"],)).fit(rows, base) for c in grp}
+        next_test = rank_conditions(rows, cand, conds)
+
+    status = ("unexplained" if remaining else "ambiguous" if ambiguous else "effects_selected" if selected else
+              "calibration_only")
     result = {
-        "inputs": {
-            "measured": rows.measured_source, "predictions": rows.predictions_source, "n_rows": rows.n_rows,
-            "surfaces": sorted(set(rows.surface)), "conditions": sorted(set(rows.condition)),
-            "implants": sorted(set(rows.implant)), "measurements": sorted(meas),
-            "coupled_surfaces": rows.coupled_surfaces, "coupling_ratio": rows.coupling_ratio,
-        },
+        "inputs": {"measured": rows.measured_source, "predictions": rows.predictions_source, "n_rows": rows.n_rows,
+                   "surfaces": surfaces, "conditions": sorted(set(rows.condition)),
+                   "implants": sorted(set(rows.implant)), "measurements": sorted(set(rows.measurement)),
+                   "coupled_surfaces": rows.coupled_surfaces, "coupling_ratio": rows.coupling_ratio,
+                   "law": law},
+        "status": status,
+        "calibration": {"factor": calibrated.level.factor, "se": calibrated.level.se,
+                        "meaning": level_meaning(calibrated.level, law, law_params),
+                        "fitted_on": "all measured rows (in sample)",
+                        "surface_transfer": surface_transfer(rows, base)},
+        "error_before": error_summary(rows, base),
+        "error_calibrated": error_summary(rows, cal_pred),
+        "error_after": error_summary(rows, after),
+        "structure_calibrated": structure_tests(rows, cal_pred),
+        "structure_after": structure_tests(rows, after),
         "selection_rule": {
-            "cv": "leave-one-implant-out (leave-one-interval-out with one implant); improvement = mean over folds "
-                  "of RMSE(without) - RMSE(with) of z = (measured - corrected)/current; must exceed its SE",
-            "bic": f"BIC of the implant-replicate random-intercept likelihood; delta-BIC must be < {BIC_MARGIN:g}",
-            "unexplained": f"a structure test with Holm-adjusted p < {UNEXPLAINED_ALPHA:g} after selection",
-        },
-        "error_before": error_summary(rows, before),
-        "structure_before": tests_before,
+            "pre_screen": "in-sample delta-BIC < 0 (implant-replicate likelihood); never decides alone",
+            "accept": "out-of-sample RMSE on the mechanism's split beats the current model's and the best data-only "
+                      "baseline's, each by more than its SE",
+            "ambiguous": f"another mechanism within the leader's out-of-sample SE or |delta-BIC| < {AMBIGUOUS_DBIC:g}",
+            "unexplained": f"a structure test with Holm-adjusted p < {UNEXPLAINED_ALPHA:g} after selection"},
         "candidates": candidates,
         "selected_effects": selected,
-        "error_after": error_summary(rows, after),
-        "structure_after": tests_after,
+        "ambiguous": ambiguous,
+        "out_of_sample": skill_table(rows, base, final, sel["cache"]),
+        "prediction": band,
+        "prediction_calibrated": band_cal,
+        "next_test": next_test,
         "unexplained": bool(remaining),
         "unexplained_structure": [f"{t['name']} ({t['surface']}): {t['description']}; {t['statistic_name']} = "
                                   f"{t['statistic']:.2f}, p = {t['p_value']:.2g}, Holm p = {t['p_holm']:.2g}"
                                   for t in remaining],
-        "cannot_decide": cannot,
-        "config_toml": toml,
-        "rows": [
-            {"surface": rows.surface[i], "implant": rows.implant[i], "condition": rows.condition[i],
-             "measurement": rows.measurement[i], "interval_start_mc": rows.interval_start_mc[i],
-             "interval_end_mc": rows.interval_end_mc[i], "measured_mm3": rows.measured_mm3[i],
-             "predicted_before_mm3": before[i], "predicted_after_mm3": after[i]}
-            for i in range(rows.n_rows)
-        ],
+        "cannot_decide": _cannot_decide(rows, sel, evals_by_name),
+        "config_toml": "\n".join(s["toml"] for s in selected),
+        "rows": [{"surface": rows.surface[i], "implant": rows.implant[i], "condition": rows.condition[i],
+                  "measurement": rows.measurement[i], "interval_start_mc": rows.interval_start_mc[i],
+                  "interval_end_mc": rows.interval_end_mc[i], "measured_mm3": rows.measured_mm3[i],
+                  "predicted_before_mm3": base[i], "predicted_calibrated_mm3": cal_pred[i],
+                  "predicted_after_mm3": after[i]} for i in range(rows.n_rows)],
     }
-    if selected and remaining:
-        result["note"] = ("effects were accepted but structure remains in the residual: the accepted effects are "
-                          "not the whole story (see unexplained_structure)")
+    from tkrwear_cli.loop.report import next_steps
+
+    result["next_steps"] = next_steps(result)
     return _clean(result)
-
-
-# --- report ------------------------------------------------------------------------------------
-
-def _fmt_error(err: dict) -> list[str]:
-    lines = [f"- RMS error {err['rms_pct']:.1f} %, mean signed error {err['mean_pct']:+.1f} % "
-             "(over interval means; + = over-prediction)"]
-    for s, e in err["per_surface"].items():
-        lines.append(f"  - {s}: RMS {e['rms_pct']:.1f} %, mean {e['mean_pct']:+.1f} %")
-    lines.append("")
-    lines.append("| surface | condition | interval (Mc) | measured mean +- SD (mm^3) | predicted (mm^3) | error (%) |")
-    lines.append("|---|---|---|---|---|---|")
-    for r in err["per_interval"]:
-        sd = r["measured_sd_mm3"]
-        lines.append(f"| {r['surface']} | {r['condition']} | {r['interval_start_mc']:g}-{r['interval_end_mc']:g} | "
-                     f"{r['measured_mean_mm3']:.3f} +- {sd if sd is None else f'{sd:.3f}'} | {r['predicted_mm3']:.3f} | "
-                     f"{r['error_pct']:+.1f} |")
-    return lines
-
-
-def _fmt_tests(tests: list[dict]) -> list[str]:
-    lines = ["| test | surface | statistic | p | Holm p | what |", "|---|---|---|---|---|---|"]
-    for t in tests:
-        lines.append(f"| {t['name']} | {t['surface']} | {t['statistic_name']} = {t['statistic']:.2f} | "
-                     f"{t['p_value']:.2g} | {t['p_holm']:.2g} | {t['description']} |")
-    return lines
-
-
-def report_markdown(result: dict) -> str:
-    """The human-readable report of a :func:`run_diagnose` result."""
-    inp = result["inputs"]
-    L = ["# tkrwear diagnose report", "",
-         f"Measured: `{inp['measured']}`; predictions: `{inp['predictions']}`; {inp['n_rows']} rows, "
-         f"surfaces {', '.join(inp['surfaces'])}, {len(inp['implants'])} implants, conditions "
-         f"{', '.join(inp['conditions'])}, measurement {', '.join(inp['measurements'])}.", "",
-         "## Error before", *_fmt_error(result["error_before"]), "",
-         "## Structure in the residual before", *_fmt_tests(result["structure_before"]), "",
-         "## Candidates", "", "| round | effect | mechanism | delta-BIC | CV improvement +- SE | accepted | why |",
-         "|---|---|---|---|---|---|---|"]
-    for c in result["candidates"]:
-        cv = c.get("cv") or {}
-        dcv = (f"{cv['cv_improvement']:+.4f} +- {cv['cv_improvement_se']:.4f}" if cv.get("ok") else "-")
-        dbic = f"{c['delta_bic']:+.1f}" if c.get("delta_bic") is not None else "-"
-        L.append(f"| {c['round']} | {c['name']} | {c['mechanism']} | {dbic} | {dcv} | "
-                 f"{'yes' if c['accepted'] else 'no'} | {c['reason']} |")
-    L += ["", "## Selected effects", ""]
-    if not result["selected_effects"]:
-        L.append("None: no candidate beat the model by the margin the implant scatter justifies.")
-    for s in result["selected_effects"]:
-        L += [f"### {s['name']} ({s['mechanism']})", "", f"- term: `{s['equation']}`", f"- fitted: {s['meaning']}",
-              f"- mechanism: {s['physics']}", "- literature: " + "; ".join(s["literature"]), "", "```toml",
-              s["toml"].rstrip(), "```", ""]
-    L += ["## Error after", *_fmt_error(result["error_after"]), "",
-          "## Structure in the residual after", *_fmt_tests(result["structure_after"]), "",
-          "## Unexplained", "",
-          f"unexplained = {result['unexplained']}"]
-    L += [f"- {u}" for u in result["unexplained_structure"]]
-    if result.get("note"):
-        L += ["", result["note"]]
-    L += ["", "## What these data cannot decide", ""]
-    L += [f"- {c}" for c in result["cannot_decide"]] or ["- nothing noted"]
-    L += ["", "Plots: `residual_vs_cycles.png`, `interval_means.png`.", ""]
-    return "\n".join(L)
-
-
-def _plots(result: dict, folder: Path) -> list[str]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = result["rows"]
-    surfaces = result["inputs"]["surfaces"]
-    implants = result["inputs"]["implants"]
-    written = []
-
-    fig, axes = plt.subplots(len(surfaces), 2, figsize=(10, 3.6 * len(surfaces)), squeeze=False, sharey="row")
-    for i, s in enumerate(surfaces):
-        for j, (key, title) in enumerate((("predicted_before_mm3", "before"), ("predicted_after_mm3", "after"))):
-            ax = axes[i, j]
-            rs = [r for r in rows if r["surface"] == s]
-            for k, imp in enumerate(implants):
-                ri = [r for r in rs if r["implant"] == imp]
-                x = [0.5 * (r["interval_start_mc"] + r["interval_end_mc"]) + 0.02 * (k - len(implants) / 2) for r in ri]
-                y = [100 * (r["measured_mm3"] - r[key]) / r[key] for r in ri]
-                ax.plot(x, y, "o", ms=4, alpha=0.6, label=f"implant {imp}" if i == 0 and j == 0 else None)
-            mids = sorted({0.5 * (r["interval_start_mc"] + r["interval_end_mc"]) for r in rs})
-            mean, se = [], []
-            for m in mids:
-                e = np.array([100 * (r["measured_mm3"] - r[key]) / r[key] for r in rs
-                              if abs(0.5 * (r["interval_start_mc"] + r["interval_end_mc"]) - m) < 1e-9])
-                mean.append(e.mean())
-                se.append(e.std(ddof=1) / np.sqrt(len(e)) if len(e) > 1 else 0.0)
-            ax.errorbar(mids, mean, yerr=se, fmt="k-s", ms=5, capsize=3, label="mean +- SE" if i == 0 and j == 0 else None)
-            ax.axhline(0, color="0.5", lw=0.8)
-            ax.set_title(f"{s}: residual {title} selection")
-            ax.set_xlabel("interval midpoint (Mc)")
-            ax.set_ylabel("(measured - predicted)/predicted (%)")
-    if len(implants) <= 12:
-        axes[0, 0].legend(fontsize=7, ncol=2)
-    fig.tight_layout()
-    fig.savefig(folder / "residual_vs_cycles.png", dpi=110)
-    plt.close(fig)
-    written.append("residual_vs_cycles.png")
-
-    fig, axes = plt.subplots(1, len(surfaces), figsize=(5.2 * len(surfaces), 3.8), squeeze=False)
-    for i, s in enumerate(surfaces):
-        ax = axes[0, i]
-        for cond in result["inputs"]["conditions"]:
-            cells = [r for r in result["error_before"]["per_interval"] if r["surface"] == s and r["condition"] == cond]
-            after = {(r["interval_start_mc"], r["interval_end_mc"]): r for r in result["error_after"]["per_interval"]
-                     if r["surface"] == s and r["condition"] == cond}
-            x = [0.5 * (r["interval_start_mc"] + r["interval_end_mc"]) for r in cells]
-            sfx = f" ({cond})" if len(result["inputs"]["conditions"]) > 1 else ""
-            ax.errorbar(x, [r["measured_mean_mm3"] for r in cells], yerr=[r["measured_sd_mm3"] or 0 for r in cells],
-                        fmt="ko", capsize=3, label="measured mean +- SD" + sfx)
-            ax.plot(x, [r["predicted_mm3"] for r in cells], "b--", label="predicted before" + sfx)
-            ax.plot(x, [after[(r["interval_start_mc"], r["interval_end_mc"])]["predicted_mm3"] for r in cells], "r-",
-                    label="predicted after" + sfx)
-        ax.set_title(f"{s}: interval wear")
-        ax.set_xlabel("interval midpoint (Mc)")
-        ax.set_ylabel("volume per interval (mm^3)")
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(folder / "interval_means.png", dpi=110)
-    plt.close(fig)
-    written.append("interval_means.png")
-    return written
-
-
-def write_report(result: dict, folder: str | os.PathLike) -> list[Path]:
-    """Write ``summary.json``, ``report.md``, ``effects.toml`` (when effects were selected) and
-    the PNG plots into ``folder``; return the paths written."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    write_json(folder / "summary.json", result)
-    write_text(folder / "report.md", report_markdown(result))
-    out = [folder / "summary.json", folder / "report.md"]
-    if result["config_toml"]:
-        write_text(folder / "effects.toml", result["config_toml"])
-        out.append(folder / "effects.toml")
-    out += [folder / n for n in _plots(result, folder)]
-    return out

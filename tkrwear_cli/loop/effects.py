@@ -74,6 +74,11 @@ class EffectFit:
     n_rows: int
 
 
+LEVEL_PARAMS = tuple(
+    Param(f"level_{s}", "1", 0.01, 100.0, (1.0,), f"{s} level factor fitted with the term, on top of the calibration", 1.0)
+    for s in ("articular", "backside"))
+
+
 def _interval_mean_exp(s, e, n0):
     """:math:`\\frac{1}{N_e-N_s}\\int_{N_s}^{N_e} e^{-N/N_0} dN = \\frac{N_0}{N_e-N_s}(e^{-N_s/N_0}-e^{-N_e/N_0})`."""
     return n0 / (e - s) * (np.exp(-s / n0) - np.exp(-e / n0))
@@ -114,24 +119,45 @@ class Effect:
     make_refs: Callable = field(default=lambda rows, base: {})
     active: Callable = field(default=None)
     availability: Callable = field(default=lambda rows: None)
+    level_param: str | None = None  # the term's own overall factor, held at 1 when the level is fitted apart
 
     def __post_init__(self):
         if self.mechanism not in MECHANISMS:
             raise ValueError(f"effect {self.name}: mechanism {self.mechanism} not in {MECHANISMS}")
 
+    @property
+    def all_params(self) -> tuple[Param, ...]:
+        """The term's parameters and the per-surface level factors :data:`LEVEL_PARAMS`."""
+        return self.params + LEVEL_PARAMS
+
     def param(self, name: str) -> Param:
-        return next(p for p in self.params if p.name == name)
+        return next(p for p in self.all_params if p.name == name)
 
     def active_params(self, rows: LoopData) -> tuple[str, ...]:
         return tuple(p.name for p in self.params) if self.active is None else tuple(self.active(rows))
 
-    def apply(self, fit: EffectFit, rows: LoopData, base: np.ndarray) -> np.ndarray:
-        """Corrected prediction of ``rows`` given their current prediction ``base`` (mm^3)."""
-        t = self.term(fit.values, rows, fit.refs)
-        return base * t if self.kind == "multiplicative" else base + t
+    def shape_params(self, rows: LoopData) -> tuple[str, ...]:
+        """Active parameters other than the term's own overall factor (what the level cannot absorb)."""
+        return tuple(n for n in self.active_params(rows) if n != self.level_param)
 
-    def fit(self, rows: LoopData, base: np.ndarray) -> EffectFit:
+    def apply(self, fit: EffectFit, rows: LoopData, base: np.ndarray) -> np.ndarray:
+        """Corrected prediction of ``rows`` given their current prediction ``base`` (mm^3).
+
+        With level factors :math:`g_s` (``level_<surface>`` in ``fit.values``, 1 when absent)
+        the result is :math:`g_s \\hat V F` (multiplicative) or :math:`g_s \\hat V + A` (additive).
+        """
+        t = self.term(fit.values, rows, fit.refs)
+        g = np.ones(rows.n_rows)
+        for s in ("articular", "backside"):
+            g[rows.surface == s] = fit.values.get(f"level_{s}", 1.0)
+        return g * base * t if self.kind == "multiplicative" else g * base + t
+
+    def fit(self, rows: LoopData, base: np.ndarray, with_level: bool = False) -> EffectFit:
         """Fit the parameters to ``rows`` on top of the current prediction ``base``.
+
+        ``with_level``: fit a level factor per surface jointly with the term's shape and hold
+        the term's own factor (:attr:`level_param`) at 1, so that the level stays the
+        calibration's and the term only carries what a scale cannot.
 
         Returns
         -------
@@ -140,7 +166,10 @@ class Effect:
         """
         refs = self.make_refs(rows, base)
         names = self.active_params(rows)
-        neutral = {p.name: p.neutral for p in self.params}
+        if with_level:
+            names = self.shape_params(rows) + tuple(f"level_{s}" for s in ("articular", "backside")
+                                                    if np.any(rows.surface == s))
+        neutral = {p.name: p.neutral for p in self.all_params}
         plist = [self.param(n) for n in names]
         lo = np.array([p.lower for p in plist])
         hi = np.array([p.upper for p in plist])
@@ -279,7 +308,7 @@ def _creep_term(v, rows, refs):
 def _needs_intervals(k):
     def check(rows):
         n = len(np.unique(np.round(rows.interval_start_mc, 9)))
-        return None if n > k else f"{n} distinct intervals; a {k}-parameter cycle law needs more than {k}"
+        return None if n >= k else f"{n} distinct intervals; a {k}-parameter cycle law needs at least {k}"
     return check
 
 
@@ -299,6 +328,7 @@ _LIT_CYCLES = (
 EFFECTS: dict[str, Effect] = {
     "run_in": Effect(
         name="run_in",
+        level_param="f_inf",
         mechanism="cycle_dependence",
         kind="multiplicative",
         params=(
@@ -315,6 +345,7 @@ EFFECTS: dict[str, Effect] = {
     ),
     "wear_in": Effect(
         name="wear_in",
+        level_param="f_inf",
         mechanism="cycle_dependence",
         kind="multiplicative",
         params=(
@@ -331,6 +362,7 @@ EFFECTS: dict[str, Effect] = {
     ),
     "cycle_drift": Effect(
         name="cycle_drift",
+        level_param="f0",
         mechanism="cycle_dependence",
         kind="multiplicative",
         params=(
@@ -365,6 +397,7 @@ EFFECTS: dict[str, Effect] = {
     ),
     "pressure_power": Effect(
         name="pressure_power",
+        level_param="f_ref",
         mechanism="pressure_dependence",
         kind="multiplicative",
         params=(
@@ -386,6 +419,7 @@ EFFECTS: dict[str, Effect] = {
     ),
     "cross_shear_power": Effect(
         name="cross_shear_power",
+        level_param="f_ref",
         mechanism="cross_shear_dependence",
         kind="multiplicative",
         params=(
@@ -455,7 +489,15 @@ def interpret(effect: Effect, fit: EffectFit) -> str:
     v, se = fit.values, fit.se
 
     def pm(n):
-        return f"{v[n]:.3g} +- {se.get(n, float('nan')):.2g}"
+        return f"{v[n]:.3g} +- {se[n]:.2g}" if n in fit.fitted else f"{v[n]:.3g} (held)"
+
+    levels = [f"{n[6:]} level {pm(n)}" for n in fit.fitted if n.startswith("level_")]
+    text = _interpret_term(effect, fit, pm)
+    return text + (f" (with {', '.join(levels)} x the calibrated model)" if levels else "")
+
+
+def _interpret_term(effect: Effect, fit: EffectFit, pm) -> str:
+    v = fit.values
 
     if effect.name == "run_in":
         return (f"wear rate starts at {v['f_inf'] * (1 + v['a']):.2f} x the model and decays with N0 = {pm('n0_mc')} Mc "
@@ -485,7 +527,7 @@ def to_toml(effect: Effect, fit: EffectFit) -> str:
     """The fitted effect as a config fragment ``[wear.effects.<name>]``."""
     lines = [f"[wear.effects.{effect.name}]", f'mechanism = "{effect.mechanism}"', f'kind = "{effect.kind}"',
              f'equation = "{effect.equation}"']
-    for p in effect.params:
+    for p in effect.all_params:
         if p.name in fit.fitted:
             lines.append(f"{p.name} = {float(fit.values[p.name])!r}  # +- {fit.se[p.name]:.3g} {p.unit}: {p.meaning}")
     for k, val in fit.refs.items():

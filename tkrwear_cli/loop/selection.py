@@ -1,42 +1,44 @@
-"""Forward selection of effects: fit, cross-validate, score, accept only what the scatter justifies.
+"""Effect selection by out-of-sample skill, against the calibrated model and data-only baselines.
 
-In each round every candidate not yet accepted is fitted on top of the current prediction
-:math:`\\hat V` and scored two ways:
+Every round scores each candidate effect as the model ``Stack(accepted + (candidate,))``
+(calibration per surface, then the effects, each fitted jointly with a level factor; see
+:mod:`tkrwear_cli.loop.models`):
 
-1. **Out of sample**: leave-one-implant-out cross-validation (leave-one-interval-out when
-   there is one implant). Fold :math:`f` fits on the other implants and predicts the
-   held-out one; its error is :math:`R_f = \\sqrt{\\sum w z^2 / \\sum w}` with
-   :math:`z = (V^{meas} - \\hat V')/\\hat V`. The improvement over the current model is
-   :math:`d_f = R_f^{(0)} - R_f^{(1)}`, with mean :math:`\\bar d` and standard error
-   :math:`SE_d = s_d/\\sqrt{F}` across the :math:`F` *informative* folds: folds whose held-out
-   rows the candidate does not change (a creep term on a gravimetric implant) carry no
-   information on it and are left out of the comparison.
-2. **In sample**: BIC of the implant-replicate likelihood
-   (:func:`tkrwear_cli.loop.stats.replicate_loglik`), :math:`k` = fitted parameters + 2
-   variance parameters, :math:`n` = weighted row count; AICc reported alongside.
+1. **Pre-screen in sample**: BIC of the implant-replicate likelihood
+   (:func:`tkrwear_cli.loop.stats.replicate_loglik`) of :math:`z = (V^{meas} - \\hat V')/\\hat V_{cal}`,
+   :math:`k` = fitted parameters + 2 variances, :math:`n` = weighted rows. ``delta_bic`` must be
+   < -2 ("positive" evidence on the Kass-Raftery scale); BIC never decides alone.
+2. **Out of sample**, on the split that can test the candidate's mechanism
+   (:data:`tkrwear_cli.loop.validation.SPLIT_OF_MECHANISM`: forward chaining in cycles for cycle
+   dependence and creep, leave one implant out for fluid uptake, leave one condition out for pressure
+   and cross-shear): the
+   RMSE on held-out interval means must beat the current model's by more than its SE **and** the best
+   data-only baseline's (constant rate, straight line in cycles) by more than its SE.
 
-**Acceptance margin.** A candidate is justified when
-
-.. math:: \\bar d > SE_d \\quad\\text{and}\\quad \\bar d > 0 \\quad\\text{and}\\quad
-          \\Delta\\mathrm{BIC} = \\mathrm{BIC}_1 - \\mathrm{BIC}_0 < -6,
-
-i.e. it predicts held-out implants better by more than the fold-to-fold noise of that
-improvement, *and* the in-sample evidence is "strong" on the Kass-Raftery scale (for one
-extra parameter and 36 rows, a likelihood-ratio statistic above about 9.6, p ~ 0.002).
-Among justified candidates the lowest BIC is accepted; its parameters are then held fixed,
-the residual is recomputed, and the next round starts, until no candidate is justified.
+**Ambiguity.** Among the justified candidates the lowest out-of-sample RMSE leads. Any other
+candidate of a *different* mechanism that passes the pre-screen and is within the leader's
+uncertainty (RMSE difference on the same split within its SE, or :math:`|\\Delta BIC| < 6`) forms
+an ``ambiguous`` group with it: none is accepted and selection stops, since the data cannot say
+which mechanism acts. Alternatives of the same mechanism (run-in, wear-in and
+drift are all cycle dependence) are listed as forms of the accepted one.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from tkrwear_cli.loop.effects import EFFECTS, Effect, EffectFit
+from tkrwear_cli.errors import TkrwearError
+from tkrwear_cli.loop.effects import EFFECTS
+from tkrwear_cli.loop.models import BASELINES, Stack
 from tkrwear_cli.loop.predictions import LoopData
 from tkrwear_cli.loop.stats import information_criteria, replicate_loglik
+from tkrwear_cli.loop.validation import SPLIT_OF_MECHANISM, compare, forward_split, oos_errors, skill, splits_for
 
-BIC_MARGIN = -6.0
+AMBIGUOUS_DBIC = 6.0
+PRESCREEN_DBIC = -2.0
 N_VARIANCE_PARAMS = 2
+#: effects the selection does not try: the calibration already is the per-surface factor
+NOT_CANDIDATES = ("surface_mode",)
 
 
 def clusters_of(rows: LoopData) -> np.ndarray:
@@ -52,101 +54,146 @@ def score(rows: LoopData, corrected: np.ndarray, scale: np.ndarray, k: int) -> d
     return {"loglik": ll, "bic": bic, "aicc": aicc, "sigma_rel": sigma, "tau_rel": tau}
 
 
-def folds_of(rows: LoopData) -> tuple[str, list[np.ndarray]]:
-    """Leave-one-implant-out masks, or leave-one-interval-out with a single implant."""
-    implants = np.unique(rows.implant)
-    if len(implants) >= 2:
-        return "leave-one-implant-out", [rows.implant == g for g in implants]
-    starts = np.unique(np.round(rows.interval_start_mc, 9))
-    return "leave-one-interval-out", [np.round(rows.interval_start_mc, 9) == s for s in starts]
+class _Cache:
+    """Out-of-sample errors of a model on a split, computed once."""
+
+    def __init__(self, rows, base):
+        self.rows, self.base, self.splits, self._d = rows, base, splits_for(rows), {}
+
+    def oos(self, key, model, split_name):
+        k = (key, split_name)
+        if k not in self._d:
+            self._d[k] = oos_errors(model, self.rows, self.base, self.splits[split_name])
+        return self._d[k]
+
+    def best_baseline(self, split_name):
+        errs = {b.label: self.oos(b.label, b, split_name) for b in BASELINES}
+        name = min(errs, key=lambda n: errs[n]["rms_pct"])
+        return name, errs[name], errs
 
 
-def _rmse(rows: LoopData, corrected, scale) -> float:
-    z = (rows.measured_mm3 - corrected) / scale
-    return float(np.sqrt(np.sum(rows.weight * z * z) / np.sum(rows.weight)))
-
-
-def cross_validate(effect: Effect, rows: LoopData, current: np.ndarray) -> dict:
-    """Out-of-sample errors of the current model and of the model with ``effect`` (see module doc)."""
-    scheme, masks = folds_of(rows)
-    r0, r1, informative = [], [], []
-    for test in masks:
-        train = ~test
-        tr, te = rows.subset(train), rows.subset(test)
-        if effect.availability(tr) is not None:
-            return {"scheme": scheme, "ok": False, "reason": f"a training fold: {effect.availability(tr)}"}
-        fit = effect.fit(tr, current[train])
-        pc = effect.apply(fit, te, current[test])
-        r0.append(_rmse(te, current[test], current[test]))
-        r1.append(_rmse(te, pc, current[test]))
-        informative.append(bool(np.max(np.abs(pc - current[test]) / current[test]) > 1e-6))
-    r0, r1, informative = np.array(r0), np.array(r1), np.array(informative)
-    d = (r0 - r1)[informative]
-    F = len(d)
-    if F < 2:
-        return {"scheme": scheme, "ok": False, "reason": f"only {F} fold(s) where the effect changes the prediction"}
-    return {
-        "scheme": scheme, "ok": True, "n_folds": len(masks), "n_informative_folds": F,
-        "cv_rmse_rel_without": float(np.sqrt(np.mean(r0 ** 2))),
-        "cv_rmse_rel_with": float(np.sqrt(np.mean(r1 ** 2))),
-        "cv_improvement": float(np.mean(d)),
-        "cv_improvement_se": float(np.std(d, ddof=1) / np.sqrt(F)) if F > 1 else float("inf"),
-    }
-
-
-def evaluate(effect: Effect, rows: LoopData, current: np.ndarray, base_score: dict) -> dict:
-    """Fit, score and cross-validate one candidate; decide whether it is justified."""
-    out = {"name": effect.name, "mechanism": effect.mechanism}
-    reason = effect.availability(rows)
-    if reason is not None:
-        out.update(justified=False, reason=f"not fitted: {reason}")
+def _evaluate(name: str, current: Stack, cache: _Cache, scale, base_score) -> dict:
+    rows, base = cache.rows, cache.base
+    eff = EFFECTS[name]
+    out = {"name": name, "mechanism": eff.mechanism, "justified": False}
+    split_name = SPLIT_OF_MECHANISM[eff.mechanism]
+    out["split"] = split_name
+    why = eff.availability(rows)
+    if why:
+        out["reason"] = f"not fitted: {why}"
         return out
-    fit = effect.fit(rows, current)
-    corrected = effect.apply(fit, rows, current)
-    sc = score(rows, corrected, current, len(fit.fitted))
-    cv = cross_validate(effect, rows, current)
-    out.update(fit=fit, corrected=corrected, **{k: v for k, v in sc.items()})
-    out["delta_bic"] = sc["bic"] - base_score["bic"]
-    out["delta_aicc"] = sc["aicc"] - base_score["aicc"]
-    out["cv"] = cv
-    if not cv["ok"]:
-        out.update(justified=False, reason=f"not cross-validated: {cv['reason']}")
+    if not cache.splits[split_name].ok:
+        out["reason"] = (f"not testable out of sample: these data allow no '{split_name}' split "
+                         f"({'one test condition' if split_name == 'condition' else 'too few intervals'})")
         return out
-    cv_ok = cv["cv_improvement"] > 0 and cv["cv_improvement"] > cv["cv_improvement_se"]
-    bic_ok = out["delta_bic"] < BIC_MARGIN
-    out["justified"] = bool(cv_ok and bic_ok)
-    why = []
-    why.append(f"CV improvement {cv['cv_improvement']:+.4f} {'>' if cv_ok else '<='} its SE "
-               f"{cv['cv_improvement_se']:.4f}")
-    why.append(f"delta-BIC {out['delta_bic']:+.1f} {'<' if bic_ok else '>='} {BIC_MARGIN:g}")
-    out["reason"] = "; ".join(why)
+    stack = Stack(current.effects + (name,))
+    fitted = stack.fit(rows, base)
+    sc = score(rows, fitted(rows, base), scale, fitted.n_params)
+    try:
+        oos = cache.oos(stack.label, stack, split_name)
+    except (TkrwearError, ValueError, np.linalg.LinAlgError) as e:
+        out["reason"] = f"not testable out of sample: a fold could not be fitted ({e})"
+        return out
+    cur = cache.oos(current.label, current, split_name)
+    bl_name, bl, _ = cache.best_baseline(split_name)
+    vs_cur, vs_bl = compare(oos, cur), compare(oos, bl)
+    dbic = sc["bic"] - base_score["bic"]
+    ok_cur = vs_cur["diff_pct"] < -vs_cur["se_pct"]
+    ok_bl = vs_bl["diff_pct"] < -vs_bl["se_pct"]
+    out.update(stack=stack, fitted=fitted, oos=oos, bic=sc["bic"], delta_bic=dbic, aicc=sc["aicc"],
+               oos_rms_pct=oos["rms_pct"], current_oos_rms_pct=cur["rms_pct"], baseline=bl_name,
+               baseline_oos_rms_pct=bl["rms_pct"], vs_current=vs_cur, vs_baseline=vs_bl,
+               skill_vs_baseline=skill(oos["rms_pct"], bl["rms_pct"]),
+               justified=bool(dbic < PRESCREEN_DBIC and ok_cur and ok_bl))
+    out["reason"] = "; ".join([
+        f"delta-BIC {dbic:+.1f} ({'<' if dbic < PRESCREEN_DBIC else '>='} {PRESCREEN_DBIC:g}, pre-screen)",
+        f"out of sample ({split_name}) {oos['rms_pct']:.1f} % vs current {cur['rms_pct']:.1f} %: "
+        f"{vs_cur['diff_pct']:+.1f} +- {vs_cur['se_pct']:.1f} ({'beats' if ok_cur else 'does not beat'} it by > SE)",
+        f"vs best baseline ({bl_name}) {bl['rms_pct']:.1f} %: {vs_bl['diff_pct']:+.1f} +- {vs_bl['se_pct']:.1f} "
+        f"({'beats' if ok_bl else 'does not beat'} it by > SE)"])
     return out
 
 
-def select_effects(rows: LoopData, names: tuple[str, ...] | None = None, max_rounds: int = 4) -> dict:
-    """Forward selection (see module docstring).
+def _close(a: dict, b: dict) -> tuple[bool, bool]:
+    """(OOS difference within SE on the same split, |delta-BIC| < 6) between two evaluated candidates."""
+    same = a["split"] == b["split"] and a["oos"]["cells"] == b["oos"]["cells"]
+    oos_close = False
+    if same:
+        c = compare(a["oos"], b["oos"])
+        oos_close = abs(c["diff_pct"]) <= c["se_pct"]
+    return oos_close, abs(a["bic"] - b["bic"]) < AMBIGUOUS_DBIC
+
+
+def select_effects(rows: LoopData, base: np.ndarray, names=None, max_rounds: int = 3) -> dict:
+    """Forward selection (module docstring).
 
     Returns
     -------
-    dict with
-        ``rounds``: per round, the base score and each candidate's evaluation;
-        ``accepted``: list of (Effect, EffectFit) in order of acceptance;
-        ``prediction``: the final corrected prediction of ``rows`` (mm^3).
+    dict with ``rounds`` (per round the candidates' evaluations, the leader, the accepted name
+    or None, the ambiguous group), ``stack`` (the final :class:`Stack`), ``fitted`` (it fitted on
+    all rows), ``ambiguous`` (list of groups, each a list of candidate names), ``forms`` (same-
+    mechanism alternatives of each accepted effect) and ``cache`` (out-of-sample errors).
     """
-    names = tuple(EFFECTS) if names is None else tuple(names)
-    current = rows.predicted_mm3.copy()
-    accepted: list[tuple[Effect, EffectFit]] = []
-    rounds = []
+    names = tuple(n for n in (tuple(EFFECTS) if names is None else tuple(names)) if n not in NOT_CANDIDATES)
+    cache = _Cache(rows, base)
+    scale = Stack().fit(rows, base)(rows, base)
+    current = Stack()
+    rounds, ambiguous, forms = [], [], {}
     for r in range(max_rounds):
-        base_score = score(rows, current, current, 0)
-        evals = [evaluate(EFFECTS[n], rows, current, base_score) for n in names
-                 if n not in {e.name for e, _ in accepted}]
-        ok = [e for e in evals if e["justified"]]
-        winner = min(ok, key=lambda e: e["bic"]) if ok else None
-        rounds.append({"round": r + 1, "base": base_score, "candidates": evals,
-                       "accepted": winner["name"] if winner else None})
-        if winner is None:
+        fitted_cur = current.fit(rows, base)
+        base_score = score(rows, fitted_cur(rows, base), scale, fitted_cur.n_params)
+        evals = [_evaluate(n, current, cache, scale, base_score) for n in names if n not in current.effects]
+        ok = sorted([e for e in evals if e["justified"]], key=lambda e: (e["oos_rms_pct"], e["bic"]))
+        rd = {"round": r + 1, "base_bic": base_score["bic"], "candidates": evals, "accepted": None,
+              "ambiguous": []}
+        rounds.append(rd)
+        if not ok:
             break
-        accepted.append((EFFECTS[winner["name"]], winner["fit"]))
-        current = winner["corrected"]
-    return {"rounds": rounds, "accepted": accepted, "prediction": current}
+        lead = ok[0]
+        group = [lead]
+        for e in evals:
+            if e is lead or "bic" not in e or e["mechanism"] == lead["mechanism"]:
+                continue
+            oos_close, bic_close = _close(lead, e)
+            if e["delta_bic"] < PRESCREEN_DBIC and (oos_close or bic_close):
+                group.append(e)
+        if len(group) > 1:
+            rd["ambiguous"] = [e["name"] for e in group]
+            ambiguous.append(rd["ambiguous"])
+            break
+        rd["accepted"] = lead["name"]
+        forms[lead["name"]] = [e["name"] for e in ok[1:] if e["mechanism"] == lead["mechanism"]]
+        current = lead["stack"]
+    return {"rounds": rounds, "stack": current, "fitted": current.fit(rows, base), "ambiguous": ambiguous,
+            "forms": forms, "cache": cache, "scale": scale}
+
+
+def skill_table(rows: LoopData, base: np.ndarray, final: Stack, cache=None) -> list[dict]:
+    """Out-of-sample RMSE of the uncalibrated model, the calibrated model, the final model and the
+    baselines on each split these data allow, with each model's skill against the best baseline.
+
+    Splits: forward chaining at each origin alone (``fit 0-t, predict t-end``), forward pooled over
+    origins, leave one implant out, leave one condition out.
+    """
+
+    class _Raw:
+        label = "model as predicted (nothing fitted)"
+
+        def fit(self, tr, b):
+            return lambda rows_, base_: base_
+
+    fwd = forward_split(rows)
+    specs = [(lab, type(fwd)("forward", ((lab, tr, te),))) for lab, tr, te in fwd.folds]
+    sp = splits_for(rows) if cache is None else cache.splits
+    specs += [("forward chaining, origins with >= 4 training intervals pooled (selection split)", sp["forward"]),
+              ("leave one implant out", sp["implant"]), ("leave one condition out", sp["condition"])]
+    models = [_Raw(), Stack(), *([final] if final.effects else []), *BASELINES]
+    table = []
+    for lab, split in specs:
+        if not split.ok:
+            continue
+        res = {m.label: oos_errors(m, rows, base, split)["rms_pct"] for m in models}
+        best_bl = min(res[b.label] for b in BASELINES)
+        table.append({"split": lab, "rms_pct": res, "best_baseline_rms_pct": best_bl,
+                      "skill": {k: skill(v, best_bl) for k, v in res.items()}})
+    return table

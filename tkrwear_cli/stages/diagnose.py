@@ -16,11 +16,22 @@ from tkrwear_cli.stages.common import building, input_records, read_manifest, sh
 INTERVALS = "intervals.csv"
 
 
-def run_diagnose_stage(run_dir: Path, measured_csv: Path, effects: list[str] | None = None, progress=print) -> dict:
-    from tkrwear_cli.io.measured import read_measured
-    from tkrwear_cli.loop.diagnose import run_diagnose, write_report
-    from tkrwear_cli.loop.predictions import read_predictions
+def run_diagnose_stage(run_dir: Path, measured_csv: Path, effects: list[str] | None = None, progress=print,
+                       suggest: str = "simulate", n_boot: int = 200) -> dict:
+    """Calibrate, select effects out of sample, predict with a band; write ``DIR/diagnose/``.
 
+    ``suggest``: ``simulate`` ranks the built-in kinematic test conditions (IE x2, load x0.6,
+    AP x1.5; one gait cycle each on the unworn insert with the run's contact model) beside the
+    measurement and duration conditions when candidates are ambiguous; ``measurement`` ranks only
+    the latter (no simulation); ``none`` ranks nothing.
+    """
+    from tkrwear_cli.io.measured import read_measured
+    from tkrwear_cli.loop.diagnose import run_diagnose
+    from tkrwear_cli.loop.predictions import read_predictions
+    from tkrwear_cli.loop.report import headline, write_report
+
+    if suggest not in SUGGEST:
+        raise TkrwearError(f"--suggest {suggest!r}: expected one of {', '.join(SUGGEST)}")
     run_dir, measured_csv = Path(run_dir), Path(measured_csv)
     man = read_manifest(run_dir, "predict")
     if not measured_csv.is_file():
@@ -31,22 +42,124 @@ def run_diagnose_stage(run_dir: Path, measured_csv: Path, effects: list[str] | N
     if dropped:
         progress(f"diagnose: no prediction for the {', '.join(dropped)} surface (predict ran on a model "
                  f"without it); those measured rows are left out")
-    progress(f"diagnose: {measured_csv.name} ({len(measured.volume_mm3)} rows) against {INTERVALS}")
-    result = run_diagnose(measured, pred, tuple(effects) if effects else None)
+    law, law_params = _law_of(run_dir)
+    progress(f"diagnose: {measured_csv.name} ({len(measured.volume_mm3)} rows) against {INTERVALS} ({law})")
+    conditions = None
+    if suggest == "simulate":
+        conditions = lambda rows: _kinematic_conditions(run_dir, man, rows, progress)  # noqa: E731
+    result = run_diagnose(measured, pred, tuple(effects) if effects else None, law=law, law_params=law_params,
+                          conditions=conditions, n_boot=n_boot)
     result["surfaces_left_out"] = dropped
+    result["suggest"] = suggest
     with building(run_dir, "diagnose") as tmp:
         write_report(result, tmp)
         if not result["config_toml"]:
             write_text(tmp / "effects.toml", "# no effect was justified by the data\n")
         inputs = input_records(run_dir, man, [INTERVALS]) + [
             {"path": str(measured_csv), "sha256": sha256(measured_csv)}]
-        write_manifest(tmp, "diagnose", inputs, {"effects": effects or "all"}, run_dir,
-                       final_dir=run_dir / "diagnose")
-    b, a = result["error_before"], result["error_after"]
-    sel = ", ".join(s["name"] for s in result["selected_effects"]) or "none"
-    progress(f"diagnose: RMS error {b['rms_pct']:.1f} % -> {a['rms_pct']:.1f} %; selected: {sel}; "
-             f"unexplained structure: {result['unexplained']} -> {run_dir / 'diagnose'}")
+        write_manifest(tmp, "diagnose", inputs, {"effects": effects or "all", "suggest": suggest, "n_boot": n_boot},
+                       run_dir, final_dir=run_dir / "diagnose")
+    _print_headline(result, progress)
+    progress(f"diagnose: -> {run_dir / 'diagnose'} (report.md, prediction_band.png, residual_vs_cycles.png)")
     return result
+
+
+SUGGEST = ("simulate", "measurement", "none")
+
+
+def _law_of(run_dir: Path):
+    """The wear law predict ran and its level parameters (for what the calibration means)."""
+    import json
+
+    s = json.loads((Path(run_dir) / "predict" / "summary.json").read_text())
+    law = s.get("law")
+    snap = json.loads((Path(run_dir) / "predict" / "manifest.json").read_text()).get("config", {})
+    given = dict(((snap.get("wear") or {}).get("params") or {}).get(law, {}))
+    try:
+        from tkrwear_cli.wear.laws import WEAR_LAWS
+
+        defaults = WEAR_LAWS[law].params_type()
+        given = {**{k: getattr(defaults, k) for k in defaults.__dataclass_fields__}, **given}
+    except Exception:  # a law without defaults (archard: k comes from identify-k)
+        pass
+    if law == "archard" and (Path(run_dir) / "identify-k" / "summary.json").is_file():
+        k = json.loads((Path(run_dir) / "identify-k" / "summary.json").read_text())
+        given["k_mm3_per_nm"] = k.get("k_articular_mean")
+    return law, given
+
+
+def _kinematic_conditions(run_dir: Path, man: dict, rows, progress) -> dict:
+    """{name: (rows, model volumes, text)} of the built-in kinematic test conditions.
+
+    The model's volume under a condition is its default prediction times the ratio, per surface,
+    of the frozen-geometry volume of one 0.5 Mc interval on that condition's unworn-insert fields
+    to the same on the default's (an approximation: the geometry update is left out).
+    """
+    import json
+
+    import numpy as np
+
+    from tkrwear_cli.loop.next_test import BUILTIN_KINEMATIC
+    from tkrwear_cli.stages.knee import knee_fields, unworn_from_simulate
+    from tkrwear_cli.stages.mesh import MESH_FILE
+    from tkrwear_cli.stages.predict import make_law_factory
+    from tkrwear_cli.stages.simulate import effective_config
+    from tkrwear_cli.wear.evolution import frozen_interval_volume_mm3
+
+    overrides = json.loads((Path(run_dir) / "predict" / "manifest.json").read_text()).get("config", {}).get(
+        "overrides", [])
+    cfg = effective_config(run_dir, overrides)
+    k = None
+    if cfg.wear.law == "archard":
+        s = json.loads((Path(run_dir) / "identify-k" / "summary.json").read_text())
+        k = {sf: s[f"k_{sf}_mean"] for sf in ("articular", "backside") if s.get(f"k_{sf}_mean")}
+    msh = Path(run_dir) / "mesh" / MESH_FILE
+
+    def volumes(c):
+        cached = unworn_from_simulate(run_dir, c)
+        chain = {"state": cached[2]} if cached is not None else None
+        fields, _, _ = knee_fields(c, msh, chain=chain, progress=None)
+        law = make_law_factory(c, k)
+        return {s: frozen_interval_volume_mm3(law(s), f, 0.5e6, c.wear.periodic_rtol) for s, f in fields.items()
+                if s in set(rows.surface)}
+
+    progress("diagnose: simulating the test conditions that could separate the ambiguous candidates "
+             f"({', '.join(BUILTIN_KINEMATIC)}; one gait cycle each on the unworn insert)")
+    v0 = volumes(cfg)
+    out = {}
+    for name, (items, text) in BUILTIN_KINEMATIC.items():
+        vc = volumes(effective_config(run_dir, list(overrides) + items))
+        ratio = np.array([vc[s] / v0[s] for s in rows.surface])
+        progress(f"  {name}: model volume x " + ", ".join(f"{s} {vc[s] / v0[s]:.3f}" for s in v0))
+        out[name] = (rows, rows.predicted_mm3 * ratio, text + " (frozen-geometry ratio of the model's volumes)")
+    return out
+
+
+def _print_headline(result: dict, progress) -> None:
+    from tkrwear_cli.loop.report import headline
+
+    cal = result["calibration"]
+    progress("diagnose: calibration (fitted, in sample): " + ", ".join(
+        f"{s} x {f:.4g} +- {cal['se'][s]:.2g}" for s, f in cal["factor"].items()))
+    b, c, a = result["error_before"], result["error_calibrated"], result["error_after"]
+    progress(f"diagnose: in-sample RMS {b['rms_pct']:.1f} % as predicted -> {c['rms_pct']:.1f} % calibrated -> "
+             f"{a['rms_pct']:.1f} % final")
+    h = headline(result)
+    if h:
+        progress(f"diagnose: out of sample, {h['split']}:")
+        for m, v in h["rms_pct"].items():
+            progress(f"  {m:45s} RMS {v:7.1f} %  skill {h['skill'][m]:+.2f}")
+    sel = ", ".join(s["name"] for s in result["selected_effects"]) or "none"
+    amb = "; ".join("/".join(g["mechanisms"]) for g in result["ambiguous"]) or "none"
+    progress(f"diagnose: status {result['status']}; selected effects: {sel}; ambiguous: {amb}")
+    for s, cum in result["prediction"]["cumulative"].items():
+        progress(f"diagnose: {s} to {cum['to_mc']:g} Mc: {cum['predicted_mm3']:.2f} mm^3, 90 % band (new insert) "
+                 f"{cum['new_insert_band_mm3'][0]:.2f}-{cum['new_insert_band_mm3'][1]:.2f}")
+    if result["next_test"]:
+        t = result["next_test"][0]
+        progress(f"diagnose: next test: {t['condition']} ({t['description']}), separation {t['min_separation']:.1f} SE")
+    for i, s in enumerate(result["next_steps"]):
+        progress(f"  next {i + 1}. {s}")
 
 
 def _only_predicted_surfaces(measured, pred):

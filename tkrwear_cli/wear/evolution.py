@@ -154,3 +154,17 @@ def evolve(msh_path: Path, simulate: Callable[[Path], dict], make_law: Callable[
         if progress:
             progress(rec)
     return records
+
+
+def frozen_interval_volume_mm3(law, fields: dict, cycles: float, periodic_rtol: float | None = None) -> float:
+    """Wear volume of ``cycles`` gait cycles on fixed fields (no geometry update), mm^3.
+
+    .. math:: V = \\sum_i d_i A_i, \\quad d = \\text{law.depth}(\\text{frames}, \\text{initial state}, N)
+
+    The volume the law gives one surface's contact fields (docs/fields.md) before the geometry
+    moves; used to compare test conditions on the unworn insert.
+    """
+    frames = surface_frames(fields)
+    kw = {"rtol": periodic_rtol} if law.name == "energy_mo" else {}
+    d, _ = law.depth(frames, law.initial_state(frames), cycles, **kw)
+    return float(np.dot(d, frames.nodal_area_mm2))
