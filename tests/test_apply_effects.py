@@ -24,8 +24,8 @@ LOGISTIC = {"form": "logistic_cycles", "factor_start": 0.6, "factor_end": 1.1, "
 @pytest.fixture(scope="module")
 def logistic_case():
     base = synthetic_base(INTERVALS, VOLUMES)
-    measured = synthesize(base, LOGISTIC, seed=0)
-    res = run_diagnose(measured, base)
+    measured = synthesize(base, LOGISTIC, seed=0, measurement="alternate")
+    res = run_diagnose(measured, base, n_boot=20)
     assert [s["name"] for s in res["selected_effects"]] == ["wear_in"]  # the premise: an effect was accepted
     return base, measured, res
 
@@ -40,9 +40,9 @@ def _after(res):
 
 
 def _full_precision(res) -> dict:
-    """The accepted effects as a ``wear.effects`` mapping, values unrounded."""
+    """The calibration and the accepted effects as a ``wear.effects`` mapping, values unrounded."""
     return {s["name"]: {**{k: v["value"] for k, v in s["params"].items()}, **s["references"]}
-            for s in res["selected_effects"]}
+            for s in res["model_effects"]}
 
 
 def _toml_full_precision(res) -> str:
@@ -88,7 +88,7 @@ def test_full_precision_fragment_reproduces_error_after_exactly(logistic_case, f
 def test_parse_accepts_text_document_and_mapping_alike(logistic_case):
     _, _, res = logistic_case
     from_text = parse_effects_fragment(res["config_toml"])
-    assert list(from_text) == ["wear_in"]
+    assert list(from_text) == ["calibration", "wear_in"]  # the level first, then the effects
     assert set(from_text["wear_in"]) == set(res["selected_effects"][0]["params"])  # metadata dropped
     import tomllib
 
@@ -154,7 +154,7 @@ def test_measurement_kind_decides_which_bias_applies():
     base = synthetic_base(INTERVALS, VOLUMES)
     truth = {"form": "fluid_uptake_sqrt", "amplitude_mm3": {"articular": 4.0, "backside": 1.0}}
     measured = synthesize(base, truth, seed=1, measurement="alternate")
-    res = run_diagnose(measured, base)
+    res = run_diagnose(measured, base, n_boot=20)
     assert [s["name"] for s in res["selected_effects"]] == ["fluid_uptake"]
     frag = _full_precision(res)
     after = _after(res)
@@ -162,12 +162,14 @@ def test_measurement_kind_decides_which_bias_applies():
         rows = join(measured, apply_effects(frag, base, measurement=kind))
         m = rows.measurement == kind
         np.testing.assert_allclose(rows.predicted_mm3[m], after[m], rtol=1e-12)
-    dim = apply_effects(frag, base, measurement="dimensional")
-    assert np.array_equal(dim.predicted_mm3, base.predicted_mm3)  # uptake only biases weighing
+    dim = apply_effects(frag, base, measurement="dimensional").predicted_mm3
+    no_uptake = {**frag, "fluid_uptake": {**frag["fluid_uptake"], "u_rel": 0.0}}
+    np.testing.assert_array_equal(dim, apply_effects(no_uptake, base).predicted_mm3)  # uptake only biases weighing
     per_row = np.where(np.arange(base.n_rows) % 2 == 0, "gravimetric", "dimensional")
     mixed = apply_effects(frag, base, measurement=per_row).predicted_mm3
     grav = apply_effects(frag, base).predicted_mm3
-    np.testing.assert_array_equal(mixed, np.where(per_row == "gravimetric", grav, base.predicted_mm3))
+    assert not np.allclose(grav, dim)
+    np.testing.assert_array_equal(mixed, np.where(per_row == "gravimetric", grav, dim))
     with pytest.raises(TkrwearError, match="measurement 'weighed'"):
         apply_effects(frag, base, measurement="weighed")
 

@@ -231,3 +231,34 @@ def test_cli_calibrate_kang_pin_on_disk_and_knee_level(run, tmp_path):
     assert list(k["fitted"]) == ["ln_k0"] and set(k["held"]) == {"cs_exponent", "pressure_coeff_per_mpa"}
     for r in k["data"]["rows"]:
         assert r["predicted_mm3"] == pytest.approx(5.0, rel=1e-9)
+
+
+def test_cli_measured_mode_says_what_the_amk_data_determine(run):
+    """On the shipped AMK intervals the two energy_mo parameters are not both identified: the stage
+    warns, names the combination the data determine, holds M at the printed value and fits the level."""
+    from conftest import ROOT
+
+    res = tk("calibrate", "--run", run, "--measured", ROOT / "data/knee_simulator_amk_interval_wear.csv")
+    s = json.loads((run / "calibrate/summary.json").read_text())
+    ident = s["identifiability"]
+    assert not all(ident["identified"].values())
+    assert "not identified" in s["warning"] and "WARNING" in res.stdout
+    assert s["held"] == {"m_mc_n_per_mm": DEFAULT.m_mc_n_per_mm}
+    p = tomllib.loads((run / "calibrate/params.toml").read_text())["wear"]["params"]["energy_mo"]
+    assert p["m_mc_n_per_mm"] == DEFAULT.m_mc_n_per_mm and p["r_w_mm"] == pytest.approx(s["fitted"]["r_w_mm"])
+    # the determined combination is (nearly) constant along the two-parameter fit's weak direction
+    tp = s["per_surface"]["articular"]["two_parameter_fit"]
+    c = ident["determined"]["exponent_m"]
+    assert ident["determined"]["value"] == pytest.approx(tp["r_w_mm"] * tp["m_mc_n_per_mm"] ** c, rel=1e-12)
+    vr, vm = tp["weak_direction_ln_rw_ln_m"]
+    assert vr + c * vm == pytest.approx(0.0, abs=1e-12)
+    # the fast path has no backside fields: not calibrated, and said so
+    assert s["surfaces"] == ["articular"] and "backside not calibrated" in res.stdout
+
+
+def test_identifiability_of_a_well_posed_fit(run):
+    from tkrwear_cli.wear.calibrate_knee import identifiability
+
+    v = model(run).volumes_mm3(TRUE_RW, TRUE_M) * np.array([1.01, 0.99, 1.0, 1.02, 0.98, 1.0])
+    ident = identifiability(fit_knee_energy_mo(model(run, v)))
+    assert ident["identified"] == {"r_w_mm": True, "m_mc_n_per_mm": True} and ident["warning"] is None

@@ -71,12 +71,36 @@ def test_predict_energy_mo_volumes_and_accounting(run):
 
 
 def test_diagnose_on_predict(run):
-    tk("diagnose", "--run", run, "--measured", DATA)
+    res = tk("diagnose", "--run", run, "--measured", DATA, "--n-boot", "40")
     s = json.loads((run / "diagnose/summary.json").read_text())
-    for key in ("error_before", "error_after", "selected_effects", "candidates", "unexplained"):
+    for key in ("calibration", "error_before", "error_calibrated", "error_after", "out_of_sample", "prediction",
+                "selected_effects", "ambiguous", "candidates", "unexplained", "next_steps", "status"):
         assert key in s
-    assert s["error_after"]["rms_pct"] <= s["error_before"]["rms_pct"] + 1e-9
-    assert (run / "diagnose/report.md").is_file()
+    assert s["inputs"]["law"] == "energy_mo"
+    assert s["error_calibrated"]["rms_pct"] < s["error_before"]["rms_pct"]
+    assert "r_w_mm x" in s["calibration"]["meaning"]["articular"]
+    assert any(r["split"] == "fit 0-1.5 Mc, predict 1.5-3 Mc" for r in s["out_of_sample"])
+    assert "out of sample, fit 0-1.5 Mc" in res.stdout and "next 1." in res.stdout
+    if s["status"] == "ambiguous":  # the kinematic conditions were simulated on the run's model
+        assert {"ie_x2", "load_x0.6", "ap_x1.5"} <= {t["condition"] for t in s["next_test"]}
+    text = (run / "diagnose/report.md").read_text()
+    assert text.rstrip().split("## What to do next")[1].strip()
+
+
+def test_predict_archard_volume_equals_an_independent_archard_sum_over_the_fields(run):
+    """The first interval's volume on the unworn insert is k N sum_frames sum_nodes p |s| A, computed
+    here from the simulate fields, and k is identify-k's (magnitude, not only sign)."""
+    tk("predict", "--run", run, "--set", 'wear.law="archard"', "--set", "wear.total_mc=0.5",
+       "--set", "wear.update_mc=0.5", "--set", "wear.creep=false")
+    k = json.loads((run / "identify-k/summary.json").read_text())["k_articular_mean"]
+    f = np.load(run / "simulate/fields_articular.npz")
+    # the wear stages slide in the tibial plane (x = ML, y = AP; docs/fields.md, knee files)
+    psa = float(((f["pressure_mpa"] * np.linalg.norm(f["slip_mm"][..., :2], axis=2)).sum(0) * f["nodal_area_mm2"]).sum())
+    expected = k * 1e-3 * psa * 0.5e6  # k in mm^3/(N m): N mm -> N m is 1e-3
+    s = json.loads((run / "predict/summary.json").read_text())
+    got = s["intervals"][0]["predicted_mm3"]
+    assert got == pytest.approx(expected, rel=1e-9)
+    assert 0.5 < got / 5.76 < 2.0  # and of the measured first interval's order (5.76 mm^3 mean)
 
 
 def test_predict_with_a_test_condition(run):

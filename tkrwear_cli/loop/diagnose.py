@@ -20,7 +20,7 @@ import numpy as np
 
 from tkrwear_cli.io.measured import MeasuredData
 from tkrwear_cli.loop.band import prediction_band, target_rows
-from tkrwear_cli.loop.effects import EFFECTS, interpret, to_toml
+from tkrwear_cli.loop.effects import EFFECTS, EffectFit, interpret, to_toml
 from tkrwear_cli.loop.level import level_meaning, surface_transfer
 from tkrwear_cli.loop.models import Stack
 from tkrwear_cli.loop.next_test import measurement_conditions, rank_conditions
@@ -142,7 +142,11 @@ def run_diagnose(measured: MeasuredData, predictions: Predictions, effects=None,
             candidates.append(_candidate_record(ev, rd["round"], rd["accepted"]))
             evals_by_name.setdefault(ev["name"], ev)
     selected = []
-    for name, fit in fitted.fits:
+    lv = fitted.level
+    cal_fit = EffectFit("calibration", {f"factor_{s}": f for s, f in lv.factor.items()},
+                        {f"factor_{s}": e for s, e in lv.se.items()}, tuple(f"factor_{s}" for s in lv.factor), {}, 0.0,
+                        rows.n_rows)
+    for name, fit in (("calibration", cal_fit),) + tuple(fitted.fits):
         eff = EFFECTS[name]
         selected.append({
             "name": name, "mechanism": eff.mechanism, "kind": eff.kind, "equation": eff.equation,
@@ -186,7 +190,7 @@ def run_diagnose(measured: MeasuredData, predictions: Predictions, effects=None,
         cand = {c["name"]: Stack(final.effects + (c["name"],)).fit(rows, base) for c in grp}
         next_test = rank_conditions(rows, cand, conds)
 
-    status = ("unexplained" if remaining else "ambiguous" if ambiguous else "effects_selected" if selected else
+    status = ("unexplained" if remaining else "ambiguous" if ambiguous else "effects_selected" if fitted.fits else
               "calibration_only")
     result = {
         "inputs": {"measured": rows.measured_source, "predictions": rows.predictions_source, "n_rows": rows.n_rows,
@@ -211,7 +215,8 @@ def run_diagnose(measured: MeasuredData, predictions: Predictions, effects=None,
             "ambiguous": f"another mechanism within the leader's out-of-sample SE or |delta-BIC| < {AMBIGUOUS_DBIC:g}",
             "unexplained": f"a structure test with Holm-adjusted p < {UNEXPLAINED_ALPHA:g} after selection"},
         "candidates": candidates,
-        "selected_effects": selected,
+        "selected_effects": selected[1:],
+        "model_effects": selected,
         "ambiguous": ambiguous,
         "out_of_sample": skill_table(rows, base, final, sel["cache"]),
         "prediction": band,
@@ -222,7 +227,7 @@ def run_diagnose(measured: MeasuredData, predictions: Predictions, effects=None,
                                   f"{t['statistic']:.2f}, p = {t['p_value']:.2g}, Holm p = {t['p_holm']:.2g}"
                                   for t in remaining],
         "cannot_decide": _cannot_decide(rows, sel, evals_by_name),
-        "config_toml": "\n".join(s["toml"] for s in selected),
+        "config_toml": "\n".join(s["toml"] for s in selected),  # calibration first, then the effects
         "rows": [{"surface": rows.surface[i], "implant": rows.implant[i], "condition": rows.condition[i],
                   "measurement": rows.measurement[i], "interval_start_mc": rows.interval_start_mc[i],
                   "interval_end_mc": rows.interval_end_mc[i], "measured_mm3": rows.measured_mm3[i],

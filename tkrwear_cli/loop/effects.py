@@ -35,6 +35,7 @@ from scipy import optimize
 from tkrwear_cli.loop.predictions import LoopData
 
 MECHANISMS = (
+    "calibration",
     "cycle_dependence",
     "surface_mode",
     "pressure_dependence",
@@ -393,6 +394,22 @@ EFFECTS: dict[str, Effect] = {
             "seed thesis Sec. 3.1: McNulty et al. [65], about 20 % of gravimetric wear on the backside",
         ),
         term=_surface_term,
+        active=_surfaces_present,
+    ),
+    "calibration": Effect(
+        name="calibration",
+        mechanism="calibration",
+        kind="multiplicative",
+        params=(
+            Param("factor_articular", "1", 1e-6, 1e6, (1.0,), "articular level factor (the law's level parameter x it)",
+                  1.0),
+            Param("factor_backside", "1", 1e-6, 1e6, (1.0,), "backside level factor (the law's level parameter x it)",
+                  1.0),
+        ),
+        equation="F = f_s for surface s (the calibration of the law's level; tkrwear_cli.loop.level)",
+        physics="not a mechanism: the constant the printed data did not fix (k, R_w, ln k0), fitted per surface",
+        literature=("seed thesis Sec. 4.4: k identified per surface from the simulator volumes",),
+        term=lambda v, rows, refs: np.where(rows.surface == "backside", v["factor_backside"], v["factor_articular"]),
         active=_surfaces_present,
     ),
     "pressure_power": Effect(

@@ -90,18 +90,19 @@ def read_pin_on_disk(path: Path):
     return targets, comments, table
 
 
-def _measured_means(path: Path):
+def _measured_means(path: Path, surface: str = "articular"):
+    """The measured rows and, per interval of ``surface``, the implants' mean and SD."""
     from tkrwear_cli.io.measured import read_commented_csv, read_measured
 
     _, header, _ = read_commented_csv(path)
     _check_header(path, header, MEASURED_ALLOWED, MEASURED_ALLOWED[:5])
     m = read_measured(path)
-    art = m.surface == "articular"
+    art = m.surface == surface
     if not art.any():
-        raise TkrwearError(f"{path}: no 'articular' rows; calibrate fits the articular surface")
+        raise TkrwearError(f"{path}: no '{surface}' rows; calibrate needs the articular surface")
     conds = sorted(set(m.condition[art]))
     if len(conds) > 1:
-        raise TkrwearError(f"{path}: articular rows under {len(conds)} conditions ({', '.join(conds)}); "
+        raise TkrwearError(f"{path}: {surface} rows under {len(conds)} conditions ({', '.join(conds)}); "
                            f"expected one condition per calibration file")
     groups: dict = {}
     for a, b, v in zip(m.interval_start_mc[art], m.interval_end_mc[art], m.volume_mm3[art]):
@@ -113,7 +114,7 @@ def _measured_means(path: Path):
             for a, b in keys]
     for r in rows:
         if r["measured_mean_mm3"] <= 0:
-            raise TkrwearError(f"{path}: articular interval {r['interval_start_mc']}-{r['interval_end_mc']} Mc has mean "
+            raise TkrwearError(f"{path}: {surface} interval {r['interval_start_mc']}-{r['interval_end_mc']} Mc has mean "
                                f"volume 0; expected > 0 mm^3 for a log-space fit")
     return m, rows
 
@@ -236,55 +237,111 @@ def _knee_inputs(run_dir, data, overrides):
     return cfg, frames, fields_path, m, rows, inputs
 
 
-def _run_knee(run_dir, data, overrides, progress, n_grid, decades):
-    from tkrwear_cli.config.load import config_to_dict
-    from tkrwear_cli.wear.calibrate_knee import FrozenGeometryModel, KneeIntervals, fit_knee_energy_mo
+def _fit_surface(cfg, frames, rows, surface, n_grid, decades, m_held=None):
+    """energy_mo on one surface's interval means: both parameters, or r_w with M held."""
+    from tkrwear_cli.wear.calibrate_knee import (FrozenGeometryModel, KneeIntervals, fit_knee_energy_mo,
+                                                 fit_level_at, identifiability)
     from tkrwear_cli.wear.laws import EnergyMOParams
 
-    cfg, frames, fields_path, m, rows, inputs = _knee_inputs(run_dir, data, overrides)
     w = cfg.wear
-    base = EnergyMOParams(mu=cfg.contact.articular_friction, mode_mechanism=1.0)
+    mu = cfg.contact.articular_friction if surface == "articular" else cfg.contact.backside_friction
+    mm = 1.0 if surface == "articular" else w.mode_mechanism_backside
+    base = EnergyMOParams(mu=mu, mode_mechanism=mm)
     iv = KneeIntervals([r["interval_start_mc"] for r in rows], [r["interval_end_mc"] for r in rows],
                        [r["measured_mean_mm3"] for r in rows])
     model = FrozenGeometryModel(frames, iv, w.update_mc, base, w.periodic_rtol)
-    t0 = time.perf_counter()
-    progress(f"calibrate: energy_mo on {iv.n} articular intervals (mean of implants) of {data}, fields of "
-             f"{fields_path.relative_to(run_dir)} (unworn geometry, no geometry update), {model.n_updates} updates "
-             f"of {w.update_mc} Mc")
+    if m_held is not None:
+        r_w, res = fit_level_at(model, m_held)
+        return {"surface": surface, "r_w_mm": r_w, "m_mc_n_per_mm": m_held, "residuals_ln": res,
+                "fitted": ["r_w_mm"], "held": {"m_mc_n_per_mm": m_held}, "base": base}
     fit = fit_knee_energy_mo(model, n_grid=n_grid, decades=decades)
-    wall = time.perf_counter() - t0
-    fit_rows = [{**r, "predicted_mm3": float(p), "error_pct": float(100 * (p - r["measured_mean_mm3"]) / r["measured_mean_mm3"]),
-                 "residual_ln": float(e)} for r, p, e in zip(rows, fit.predicted_mm3, fit.residuals_ln)]
+    ident = identifiability(fit)
+    out = {"surface": surface, "two_parameter_fit": fit, "identifiability": ident, "base": base}
+    if all(ident["identified"].values()):
+        out.update(r_w_mm=fit.r_w_mm, m_mc_n_per_mm=fit.m_mc_n_per_mm, residuals_ln=fit.residuals_ln,
+                   fitted=["r_w_mm", "m_mc_n_per_mm"], held={})
+    else:  # the level only, at the printed M: what the data determine
+        m0 = EnergyMOParams().m_mc_n_per_mm
+        r_w, res = fit_level_at(model, m0)
+        out.update(r_w_mm=r_w, m_mc_n_per_mm=m0, residuals_ln=res, fitted=["r_w_mm"], held={"m_mc_n_per_mm": m0})
+    return out
+
+
+def _run_knee(run_dir, data, overrides, progress, n_grid, decades):
+    """energy_mo on every surface the data and the simulate fields hold (docs/calibrate.md)."""
+    from tkrwear_cli.config.load import config_to_dict
+    from tkrwear_cli.stages.knee import read_fields
+    from tkrwear_cli.wear.evolution import surface_frames
+    from tkrwear_cli.wear.laws import EnergyMOParams
+
+    cfg, frames, fields_path, m, rows, inputs = _knee_inputs(run_dir, data, overrides)
+    t0 = time.perf_counter()
+    progress(f"calibrate: energy_mo on {len(rows)} articular intervals (mean of implants) of {data}, fields of "
+             f"{fields_path.relative_to(run_dir)} (unworn geometry, no geometry update)")
+    fits = {"articular": _fit_surface(cfg, frames, rows, "articular", n_grid, decades)}
+    rows_by = {"articular": rows}
+    back = run_dir / "simulate" / "fields_backside.npz"
+    has_back = bool((m.surface == "backside").any())
+    if has_back and back.is_file():
+        _, rows_by["backside"] = _measured_means(data, "backside")
+        fits["backside"] = _fit_surface(cfg, surface_frames(read_fields(back)), rows_by["backside"], "backside",
+                                        n_grid, decades, m_held=fits["articular"]["m_mc_n_per_mm"])
+        inputs = inputs + input_records(run_dir, read_manifest(run_dir, "simulate"), ["fields_backside.npz"])
+    elif has_back:
+        progress(f"calibrate: the data hold backside rows but {back.name} is missing (the rigid-body fast path "
+                 f"models the articular surface only): backside not calibrated")
+    a = fits["articular"]
+    fit_rows, per_surface = [], {}
+    for s, f in fits.items():
+        pred = np.array([r["measured_mean_mm3"] for r in rows_by[s]]) * np.exp(f["residuals_ln"])
+        for r, p, e in zip(rows_by[s], pred, f["residuals_ln"]):
+            fit_rows.append({"surface": s, **r, "predicted_mm3": float(p),
+                             "error_pct": float(100 * (p / r["measured_mean_mm3"] - 1)), "residual_ln": float(e)})
+        err = 100 * (np.exp(f["residuals_ln"]) - 1)
+        rec = {"r_w_mm": f["r_w_mm"], "m_mc_n_per_mm": f["m_mc_n_per_mm"], "fitted": f["fitted"], "held": f["held"],
+               "mu": f["base"].mu, "mode_mechanism": f["base"].mode_mechanism,
+               "rms_error_pct": float(np.sqrt(np.mean(err ** 2))), "mean_error_pct": float(np.mean(err))}
+        if "two_parameter_fit" in f:
+            tp = f["two_parameter_fit"]
+            rec["two_parameter_fit"] = {
+                "r_w_mm": tp.r_w_mm, "m_mc_n_per_mm": tp.m_mc_n_per_mm, "sd_ln": tp.sd_ln,
+                "sd_factor": {k: _sd_factor(v) for k, v in tp.sd_ln.items()}, "correlation_ln": tp.correlation,
+                "jtj_condition": tp.jtj_condition, "weak_direction_ln_rw_ln_m": tp.weak_direction,
+                "rms_error_pct": tp.rms_error_pct, "m_at_grid_edge": tp.m_at_grid_edge,
+                "m_grid": [{"m_mc_n_per_mm": g[0], "r_w_mm": g[1], "objective": g[2]} for g in tp.grid]}
+            rec["identifiability"] = f["identifiability"]
+        per_surface[s] = rec
+    ident = a["identifiability"]
+    factor_back = fits["backside"]["r_w_mm"] / a["r_w_mm"] if "backside" in fits else None
     summary = {
-        "status": "complete", "mode": "measured", "law": "energy_mo", "surface": "articular",
-        "fitted": {"r_w_mm": fit.r_w_mm, "m_mc_n_per_mm": fit.m_mc_n_per_mm},
-        "uncertainty": {"sd_ln": fit.sd_ln, "sd_factor": {k: _sd_factor(v) for k, v in fit.sd_ln.items()},
-                        "correlation_ln": fit.correlation, "jtj_condition": fit.jtj_condition,
-                        "weak_direction_ln_rw_ln_m": fit.weak_direction,
-                        "method": "s^2 (J^T J)^-1, J of the log residuals in (ln r_w, ln M), s^2 = SSR/(n-2)"},
-        "fixed": {"mu": base.mu, "mode_mechanism": base.mode_mechanism, "n_precondition": base.n_precondition,
-                  "update_mc": w.update_mc, "periodic_rtol": w.periodic_rtol},
+        "status": "complete", "mode": "measured", "law": "energy_mo", "surfaces": sorted(fits),
+        "fitted": {"r_w_mm": a["r_w_mm"], "m_mc_n_per_mm": a["m_mc_n_per_mm"]},
+        "held": a["held"], "per_surface": per_surface, "identifiability": ident,
+        "warning": ident["warning"], "backside_level_factor": factor_back,
         "defaults": {"r_w_mm": EnergyMOParams().r_w_mm, "m_mc_n_per_mm": EnergyMOParams().m_mc_n_per_mm},
-        "objective": {"kind": "sum over intervals of (ln V_pred - ln V_meas_mean)^2", "value": fit.objective,
-                      "rms_ln": fit.rms_ln, "rms_error_pct": fit.rms_error_pct, "mean_error_pct": fit.mean_error_pct},
+        "objective": {"kind": "sum over intervals of (ln V_pred - ln V_meas_mean)^2, per surface",
+                      "rms_error_pct": per_surface["articular"]["rms_error_pct"],
+                      "mean_error_pct": per_surface["articular"]["mean_error_pct"]},
         "forward_model": "frozen geometry: the simulate fields of the unworn insert for every update (no geometry "
-                         "update, creep irrelevant); volume exactly linear in r_w, closed-form r_w per M",
-        "m_grid": [{"m_mc_n_per_mm": g[0], "r_w_mm": g[1], "objective": g[2]} for g in fit.grid],
-        "m_at_grid_edge": fit.m_at_grid_edge, "solver_message": fit.message, "model_evaluations": fit.evaluations,
-        "data": {"file": str(data), "sha256": sha256(data), "comments": list(m.comments), "surface": "articular",
+                         "update, creep irrelevant); volume exactly linear in r_w, closed-form r_w per M; the same "
+                         "level calibration as diagnose's, on these fields",
+        "data": {"file": str(data), "sha256": sha256(data), "comments": list(m.comments),
                  "condition": str(sorted(set(m.condition[m.surface == 'articular']))[0]),
                  "implants": sorted(set(m.implant[m.surface == "articular"])), "intervals": fit_rows},
-        "contact_model": cfg.material.name, "wall_s": wall,
-        "params_toml": "params.toml",
+        "contact_model": cfg.material.name, "wall_s": time.perf_counter() - t0, "params_toml": "params.toml",
     }
-    header = [f"tkrwear calibrate: energy_mo fitted to {data} (articular, mean of implants, {iv.n} intervals)",
-              f"frozen unworn geometry, contact {cfg.material.name}, mu {base.mu}, update {w.update_mc} Mc; "
-              f"RMS error {fit.rms_error_pct:.2f} %",
+    header = [f"tkrwear calibrate: energy_mo fitted to {data} ({', '.join(sorted(fits))}, mean of implants)",
+              f"frozen unworn geometry, contact {cfg.material.name}, update {cfg.wear.update_mc} Mc; "
+              f"articular RMS error {summary['objective']['rms_error_pct']:.2f} %"
+              + (f"; m_mc_n_per_mm held at the printed value: {ident['warning']}" if ident["warning"] else ""),
               "append to the design config (or pass with --set) for `predict` (docs/calibrate.md)"]
-    extra = {"sd_ln_r_w": _fmt(fit.sd_ln["r_w_mm"]), "sd_ln_m_mc": _fmt(fit.sd_ln["m_mc_n_per_mm"])}
+    extra = {}
+    text = params_toml(a["r_w_mm"], a["m_mc_n_per_mm"], header, extra)
+    if factor_back is not None:
+        text += ("# the config holds one r_w_mm for both surfaces: the backside's own level enters as a factor\n"
+                 f"[wear.effects.calibration]\nfactor_articular = 1.0\nfactor_backside = {factor_back!r}\n")
     inputs = inputs + [{"path": str(data), "sha256": sha256(data)}]
-    _publish(run_dir, summary, fit_rows, params_toml(fit.r_w_mm, fit.m_mc_n_per_mm, header, extra), inputs,
-             {**config_to_dict(cfg), "overrides": list(overrides)})
+    _publish(run_dir, summary, fit_rows, text, inputs, {**config_to_dict(cfg), "overrides": list(overrides)})
     _report(summary, fit_rows, progress)
     return summary
 
@@ -357,13 +414,24 @@ def _publish(run_dir, summary, fit_rows, toml_text, inputs, config):
 
 
 def _report(summary, rows, progress):
-    f, u, o = summary["fitted"], summary["uncertainty"]["sd_factor"], summary["objective"]
     fac = lambda v: "-" if v is None else f"x/ {v:.3g}"  # noqa: E731
-    progress(f"calibrate: r_w_mm = {f['r_w_mm']:.6g} ({fac(u['r_w_mm'])}), m_mc_n_per_mm = {f['m_mc_n_per_mm']:.6g} "
-             f"({fac(u['m_mc_n_per_mm'])}), correlation {summary['uncertainty']['correlation_ln']}")
-    progress("interval (Mc)  measured mean mm^3  predicted mm^3  error %")
+    for s, r in summary["per_surface"].items():
+        tp = r.get("two_parameter_fit")
+        if tp:
+            u = tp["sd_factor"]
+            progress(f"calibrate: {s} two-parameter fit r_w_mm = {tp['r_w_mm']:.6g} ({fac(u['r_w_mm'])}), m_mc_n_per_mm = "
+                     f"{tp['m_mc_n_per_mm']:.6g} ({fac(u['m_mc_n_per_mm'])}), correlation {tp['correlation_ln']}")
+        held = f", held {', '.join(f'{k} = {v:.6g}' for k, v in r['held'].items())}" if r["held"] else ""
+        progress(f"calibrate: {s}: r_w_mm = {r['r_w_mm']:.6g}{held}; RMS error {r['rms_error_pct']:.2f} %, "
+                 f"mean {r['mean_error_pct']:+.2f} %")
+    if summary["warning"]:
+        progress(f"calibrate: WARNING {summary['warning']}; params.toml holds m_mc_n_per_mm at the printed value "
+                 f"and fits r_w_mm (the level) only")
+    if summary["backside_level_factor"] is not None:
+        progress(f"calibrate: backside level = {summary['backside_level_factor']:.4g} x the articular r_w_mm "
+                 f"(written as [wear.effects.calibration] factor_backside)")
+    progress("surface    interval (Mc)  measured mean mm^3  predicted mm^3  error %")
     for r in rows:
-        progress(f"{r['interval_start_mc']:.1f}-{r['interval_end_mc']:.1f}        {r['measured_mean_mm3']:10.3f}"
-                 f"      {r['predicted_mm3']:10.3f}   {r['error_pct']:+7.1f}")
-    progress(f"calibrate: RMS error {o['rms_error_pct']:.2f} %, mean error {o['mean_error_pct']:+.2f} %, "
-             f"objective {o['value']:.4g} ({summary['wall_s']:.1f} s)")
+        progress(f"{r['surface'][:9]:9s}  {r['interval_start_mc']:.1f}-{r['interval_end_mc']:.1f}        "
+                 f"{r['measured_mean_mm3']:10.3f}      {r['predicted_mm3']:10.3f}   {r['error_pct']:+7.1f}")
+    progress(f"calibrate: ({summary['wall_s']:.1f} s) -> params.toml")

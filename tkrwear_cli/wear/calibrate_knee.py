@@ -235,3 +235,42 @@ def pin_on_disk_uncertainty(params: EnergyMOParams, paths: Sequence, measured_mm
     sd = {"r_w_mm": float(np.sqrt(cov[0, 0])), "m_mc_n_per_mm": float(np.sqrt(cov[1, 1]))}
     corr = float(cov[0, 1] / np.sqrt(cov[0, 0] * cov[1, 1])) if cov[0, 0] > 0 and cov[1, 1] > 0 else None
     return sd, corr
+
+
+#: a parameter is "not identified" when its SD of the natural log exceeds ln 10 (a factor of 10);
+#: a strong correlation alone is not enough (two well-determined logs may still be correlated)
+NOT_IDENTIFIED_SD_LN = float(np.log(10.0))
+
+
+def identifiability(fit: KneeFit) -> dict:
+    """Which parameters the data determine, and the combination they determine when one is not.
+
+    With the weak direction :math:`v = (v_r, v_M)` of :math:`J^TJ` in :math:`(\\ln R_w, \\ln M)`, the
+    combination :math:`g = \\ln R_w + c \\ln M` with :math:`c = -v_r / v_M` is constant along it, so the
+    data determine :math:`R_w M^{c}` even when neither :math:`R_w` nor :math:`M` is (for saturation far
+    beyond the test, :math:`c \\to -1`: the ratio :math:`R_w / M`).
+
+    Returns
+    -------
+    dict with ``identified`` (per parameter), ``warning`` (None or one sentence) and ``determined``
+    (``exponent_m``, ``value``, ``text``).
+    """
+    sd, corr = fit.sd_ln, fit.correlation
+    bad = lambda s: s is None or not np.isfinite(s) or s > NOT_IDENTIFIED_SD_LN  # noqa: E731
+    ident = {k: not bad(v) for k, v in sd.items()}
+    vr, vm = fit.weak_direction
+    c = -vr / vm if abs(vm) > 1e-12 else 0.0
+    value = fit.r_w_mm * fit.m_mc_n_per_mm ** c
+    text = f"r_w_mm x m_mc_n_per_mm^{c:+.3f} = {value:.4g}"
+    warning = None
+    if not all(ident.values()):
+        warning = (f"not identified: {', '.join(k for k, v in ident.items() if not v)} (SD of ln: "
+                   + ", ".join(f"{k} {v if v is None else f'{v:.3g}'}" for k, v in sd.items())
+                   + f", correlation {corr if corr is None else f'{corr:.6f}'}); the data determine only {text}")
+    return {"identified": ident, "warning": warning, "determined": {"exponent_m": c, "value": value, "text": text}}
+
+
+def fit_level_at(model: FrozenGeometryModel, m_mc_n_per_mm: float) -> tuple[float, np.ndarray]:
+    """``r_w_mm`` fitted with M held (closed form in log space) and the log residuals."""
+    ln_r, res = _profile(model, np.log(model.intervals.volume_mm3), float(np.log(m_mc_n_per_mm)))
+    return float(np.exp(ln_r)), res
