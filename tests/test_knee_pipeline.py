@@ -68,6 +68,12 @@ def test_predict_energy_mo_volumes_and_accounting(run):
     assert "rms_error_pct" in s["errors"]["articular"]
     assert (run / "predict/intervals.csv").is_file()
     assert (run / "predict/worn/default/worn_06.stl").is_file()
+    band = s["prediction_band"]  # the calibrated model with its band (in sample level, measured given)
+    f = band["calibration"]["factor"]["articular"]
+    for r, b in zip(rows, band["intervals"]):
+        assert b["predicted_mm3"] == pytest.approx(f * r["predicted_mm3"], rel=1e-9)
+        assert b["new_insert_band_mm3"][0] < b["predicted_mm3"] < b["new_insert_band_mm3"][1]
+    assert (run / "predict/band.csv").is_file()
 
 
 def test_diagnose_on_predict(run):

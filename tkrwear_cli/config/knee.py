@@ -64,7 +64,8 @@ class KneeContactSection(_Section):
 class WearSection(_Section):
     law: Literal["energy_mo", "archard", "kang", "abdelgaied", "turell"] = "energy_mo"
     update_mc: float = Field(0.25, gt=0, le=10, description="geometry update interval, million cycles")
-    total_mc: float = Field(3.0, gt=0, le=50, description="simulated duration, million cycles")
+    total_mc: float = Field(5.0, gt=0, le=50, description="simulated duration, million cycles (beyond the "
+                            "measured 3 Mc: predict and diagnose extrapolate to it with a band)")
     k_start_mm3_per_nm: float = Field(2e-7, gt=0, lt=1e-3, description="identify-k starting Archard factor")
     k_tolerance: float = Field(0.015, gt=0, lt=0.5, description="identify-k volume tolerance (seed: 1.5 %)")
     creep: bool = Field(True, description="add creep (seed eq. 18, natural log) to the geometry update")

@@ -116,3 +116,31 @@ def relative_se_of_interval_mean(rows: LoopData) -> float:
     if not rel:
         return float("nan")
     return float(np.sqrt(np.mean(np.square(rel))) / np.sqrt(np.mean(n)))
+
+
+def calibrated_band(measured, predictions: Predictions, n_boot: int = 200, seed: int = 0) -> dict:
+    """The calibrated model's prediction with its 90 % band, from measured data and predictions.
+
+    The level per surface is fitted to the measured rows (in sample); every predicted interval of
+    the default condition (to ``wear.total_mc``) is predicted with a band (:func:`prediction_band`).
+    Effects are :mod:`tkrwear_cli.loop.diagnose`'s business; this is what ``predict --measured`` reports.
+    """
+    from tkrwear_cli.loop.models import Stack
+    from tkrwear_cli.loop.predictions import join
+
+    surfaces = sorted(set(predictions.surface))
+    keep = np.isin(measured.surface, surfaces)
+    if not keep.all():
+        from tkrwear_cli.io.measured import make_measured
+
+        measured = make_measured({k: getattr(measured, k)[keep] for k in (
+            "surface", "implant", "interval_start_mc", "interval_end_mc", "volume_mm3", "condition", "measurement")},
+            measured.comments, measured.source)
+    rows = join(measured, predictions)
+    kind = max(set(rows.measurement), key=list(rows.measurement).count)
+    cond = "default" if "default" in set(predictions.condition) else str(predictions.condition[0])
+    targets, tbase = target_rows(predictions, cond, kind, surfaces)
+    band = prediction_band(rows, rows.predicted_mm3, Stack(), targets, tbase, n_boot=n_boot, seed=seed)
+    fit = Stack().fit(rows, rows.predicted_mm3).level
+    band["calibration"] = {"factor": fit.factor, "se": fit.se, "fitted_on": f"{measured.source} (in sample)"}
+    return band

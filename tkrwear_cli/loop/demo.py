@@ -11,7 +11,8 @@ import sys
 from pathlib import Path
 
 from tkrwear_cli.io.measured import read_measured
-from tkrwear_cli.loop.diagnose import run_diagnose, write_report
+from tkrwear_cli.loop.diagnose import run_diagnose
+from tkrwear_cli.loop.report import write_report
 from tkrwear_cli.loop.predictions import steady_predictions
 
 DATA = Path(__file__).resolve().parents[2] / "data" / "knee_simulator_amk_interval_wear.csv"

@@ -174,6 +174,7 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
                 r.update({"volume_mm3": mean, "volume_sd_mm3": sd, "error_pct": 100 * (r["predicted_mm3"] - mean) / mean})
                 errors.append((r["surface"], r["error_pct"]))
         write_predictions(pred_table, tmp / "intervals.csv")
+        band = _band(measured_csv, pred_table, tmp, progress) if measured_csv else None
         with open(tmp / "intervals_detail.csv", "w", newline="") as f:
             keys = sorted({k for r in rows for k in r}, key=lambda k: list(rows[0]).index(k) if k in rows[0] else 99)
             wr = csv.DictWriter(f, fieldnames=keys)
@@ -223,7 +224,7 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
             "approximate_loading": bool(meta.get("approximate_loading", True)),
             "update_mc": w.update_mc, "total_mc": w.total_mc, "creep": w.creep, "effects": sorted(w.effects),
             "conditions": {c: list(cfg.conditions.get(c, [])) for c in conditions},
-            "intervals": rows, "errors": err_summary,
+            "intervals": rows, "errors": err_summary, "prediction_band": band,
             "measured_target": str(measured_csv) if measured_csv else None,
             "volume_check": {s: {"depth_sum_mm3": float(sum(r.surfaces[s]["wear_volume_depth_mm3"] for r in records)),
                                  "mesh_lost_mm3": float(sum(r.surfaces[s]["wear_volume_mesh_mm3"] for r in records))}
@@ -241,6 +242,27 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
     _print_table(rows, progress)
     progress(f"predict: {time.perf_counter() - t0:.0f} s -> {run_dir / 'predict'} (plots: {', '.join(plots)})")
     return summary
+
+
+def _band(measured_csv: Path, pred_table, tmp: Path, progress) -> dict:
+    """The calibrated prediction of every interval to wear.total_mc with its 90 % band: ``band.csv``."""
+    from tkrwear_cli.io.measured import read_measured
+    from tkrwear_cli.loop.band import calibrated_band
+
+    band = calibrated_band(read_measured(measured_csv), pred_table)
+    with open(tmp / "band.csv", "w", newline="") as f:
+        wr = csv.writer(f)
+        wr.writerow(["surface", "interval_start_mc", "interval_end_mc", "model_mm3", "calibrated_mm3",
+                     "mean_band_lo_mm3", "mean_band_hi_mm3", "new_insert_band_lo_mm3", "new_insert_band_hi_mm3",
+                     "measured_range"])
+        for r in band["intervals"]:
+            wr.writerow([r["surface"], r["interval_start_mc"], r["interval_end_mc"], r["model_mm3"], r["predicted_mm3"],
+                         *r["mean_band_mm3"], *r["new_insert_band_mm3"], r["measured_range"]])
+    for s, c in band["cumulative"].items():
+        progress(f"predict: {s} calibrated (x {band['calibration']['factor'][s]:.4g}, fitted in sample to "
+                 f"{measured_csv.name}) to {c['to_mc']:g} Mc: {c['predicted_mm3']:.2f} mm^3, 90 % band for a new insert "
+                 f"{c['new_insert_band_mm3'][0]:.2f}-{c['new_insert_band_mm3'][1]:.2f} (band.csv; effects: `tkrwear diagnose`)")
+    return band
 
 
 def _print_table(rows, progress):
