@@ -22,7 +22,7 @@ from tkrwear_cli.io.measured import MeasuredData
 from tkrwear_cli.loop.band import prediction_band, target_rows
 from tkrwear_cli.loop.effects import EFFECTS, EffectFit, interpret, to_toml
 from tkrwear_cli.loop.level import level_meaning, surface_transfer
-from tkrwear_cli.loop.models import Stack
+from tkrwear_cli.loop.models import BASELINES, Stack
 from tkrwear_cli.loop.next_test import measurement_conditions, rank_conditions
 from tkrwear_cli.loop.predictions import LoopData, Predictions, join
 from tkrwear_cli.loop.selection import AMBIGUOUS_DBIC, select_effects, skill_table
@@ -221,6 +221,8 @@ def run_diagnose(measured: MeasuredData, predictions: Predictions, effects=None,
         "out_of_sample": skill_table(rows, base, final, sel["cache"]),
         "prediction": band,
         "prediction_calibrated": band_cal,
+        "baselines": {b.label: {"fitted_on": "all measured rows (in sample)",
+                                "predicted_mm3": list(b.fit(rows)(targets, tbase))} for b in BASELINES},
         "next_test": next_test,
         "unexplained": bool(remaining),
         "unexplained_structure": [f"{t['name']} ({t['surface']}): {t['description']}; {t['statistic_name']} = "

@@ -169,7 +169,7 @@ def _plots(result: dict, folder: Path) -> list[str]:
     import matplotlib.pyplot as plt
 
     surfaces = result["inputs"]["surfaces"]
-    fig, axes = plt.subplots(1, len(surfaces), figsize=(6.0 * len(surfaces), 4.2), squeeze=False)
+    fig, axes = plt.subplots(1, len(surfaces), figsize=(6.5 * len(surfaces), 5.4), squeeze=False)
     for i, s in enumerate(surfaces):
         ax = axes[0, i]
         cells = [r for r in result["error_before"]["per_interval"] if r["surface"] == s]
@@ -186,6 +186,12 @@ def _plots(result: dict, folder: Path) -> list[str]:
                 ax.fill_between(xb, [r["mean_band_mm3"][0] for r in b], [r["mean_band_mm3"][1] for r in b],
                                 color="r", alpha=0.25, label="90 % band, mean")
                 ax.axvline(result[key]["last_measured_mc"], color="0.6", ls=":", lw=1)
+        tm = [r for r in result["prediction"]["intervals"]]
+        for (lab, bl), style in zip(result.get("baselines", {}).items(), ("c-.", "m-.")):
+            xs = [0.5 * (r["interval_start_mc"] + r["interval_end_mc"]) for r, v in zip(tm, bl["predicted_mm3"])
+                  if r["surface"] == s]
+            ys = [v for r, v in zip(tm, bl["predicted_mm3"]) if r["surface"] == s]
+            ax.plot(xs, ys, style, lw=1, label=f"baseline: {lab}")
         ax.set_title(f"{s}: interval wear (dotted: end of the measured range)")
         ax.set_xlabel("interval midpoint (Mc)")
         ax.set_ylabel("volume per interval (mm^3)")
@@ -196,7 +202,7 @@ def _plots(result: dict, folder: Path) -> list[str]:
         ax2.set_ylabel("model as predicted (mm^3)", color="g")
         h1, l1 = ax.get_legend_handles_labels()
         h2, l2 = ax2.get_legend_handles_labels()
-        ax.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper left")
+        ax.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2)
     fig.tight_layout()
     fig.savefig(folder / "prediction_band.png", dpi=110)
     plt.close(fig)
