@@ -28,16 +28,17 @@ echo "== 2/5 simulate (ISO 14243-3 cycles until the backside micromotion settles
 $BIN/tkrwear simulate --run "$RUN"
 # identify-k and predict (energy_mo) both read only mesh + simulate, so they run side by side,
 # one core each; their lines are prefixed.
-echo "== 3/5 identify-k (mean of the six implants, 0.5 Mc intervals)  |  4/5 predict (energy_mo, geometry updates to 3 Mc, creep)"
+echo "== 3/5 identify-k (mean of the six implants, 0.5 Mc intervals)  |  4/5 predict (energy_mo, geometry updates to 5 Mc, creep)"
 $BIN/tkrwear identify-k --run "$RUN" --measured $DATA --implant mean 2>&1 | sed -u 's/^/[identify-k] /' &
 IK=$!
 $BIN/tkrwear predict --run "$RUN" --measured $DATA 2>&1 | sed -u 's/^/[predict] /' &
 PR=$!
 wait $IK || { echo "identify-k failed" >&2; exit 1; }
 wait $PR || { echo "predict failed" >&2; exit 1; }
-echo "== 5/5 diagnose (residual, candidate effects, error before/after)"
+echo "== 5/5 diagnose (calibration, out-of-sample skill against baselines, effects or ambiguity, 5 Mc band, next test)"
 $BIN/tkrwear diagnose --run "$RUN" --measured $DATA
 echo
 echo "demo ($SOLVER) took $(( $(date +%s) - T0 )) s; results in $RUN/:"
 echo "  simulate/ap_micromotion.png, simulate/cumulative_backside_micromotion.png, simulate/maps_*.png,"
-echo "  identify-k/k_articular.png, predict/intervals_*.png, predict/wear_depth_*.png, diagnose/report.md"
+echo "  identify-k/k_articular.png, predict/intervals_*.png, predict/wear_depth_*.png, predict/band.csv,"
+echo "  diagnose/report.md (ends with what to do next), diagnose/prediction_band.png, diagnose/residual_vs_cycles.png"
