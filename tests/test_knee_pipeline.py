@@ -174,7 +174,8 @@ def test_deformable_knee_gait_through_the_cli(tmp_path):
         assert abs(row["predicted_mm3"] - row["measured_mm3"]) <= 0.015 * row["measured_mm3"] + 1e-12, row
     assert 0 < k["k_backside_mean"] and 0 < k["k_articular_mean"] < 1e-5
     # predict on the J2 fields: both surfaces worn, volume accounting, worn inserts chained
-    tk("predict", "--run", r, "--measured", DATA, "--set", "wear.update_mc=0.5")
+    tk("predict", "--run", r, "--measured", DATA, "--set", "wear.update_mc=0.5",
+       "--set", "wear.total_mc=3.0")
     p = json.loads((r / "predict/summary.json").read_text())
     for surface in ("articular", "backside"):
         rows = [x for x in p["intervals"] if x["surface"] == surface]

@@ -37,7 +37,6 @@ from tkrwear_cli.loop.predictions import LoopData
 MECHANISMS = (
     "calibration",
     "cycle_dependence",
-    "surface_mode",
     "pressure_dependence",
     "cross_shear_dependence",
     "fluid_absorption",
@@ -377,25 +376,6 @@ EFFECTS: dict[str, Effect] = {
         term=_drift_term,
         availability=_needs_intervals(2),
     ),
-    "surface_mode": Effect(
-        name="surface_mode",
-        mechanism="surface_mode",
-        kind="multiplicative",
-        params=(
-            Param("factor_articular", "1", 0.01, 100.0, (1.0,), "articular wear factor (mode and mechanism)", 1.0),
-            Param("factor_backside", "1", 0.001, 100.0, (1.0,), "backside wear factor (mode and mechanism)", 1.0),
-        ),
-        equation="F = MM_s for surface s",
-        physics="different wear modes and mechanisms on the two surfaces: abrasive two-body rolling-sliding on the "
-                "articular surface, adhesive fretting on the backside against a polished tray",
-        literature=(
-            "seed thesis Sec. 4.5, eq. (19): mode-and-mechanism factor MM = 0.05 on the backside",
-            "seed thesis Sec. 4.4: k_A/k_B about 424, explained by wear modes (errata item 9)",
-            "seed thesis Sec. 3.1: McNulty et al. [65], about 20 % of gravimetric wear on the backside",
-        ),
-        term=_surface_term,
-        active=_surfaces_present,
-    ),
     "calibration": Effect(
         name="calibration",
         mechanism="calibration",
@@ -408,8 +388,14 @@ EFFECTS: dict[str, Effect] = {
         ),
         equation="F = f_s for surface s (the calibration of the law's level; tkrwear_cli.loop.level)",
         physics="not a mechanism: the constant the printed data did not fix (k, R_w, ln k0), fitted per surface",
-        literature=("seed thesis Sec. 4.4: k identified per surface from the simulator volumes",),
-        term=lambda v, rows, refs: np.where(rows.surface == "backside", v["factor_backside"], v["factor_articular"]),
+        literature=(
+            "seed thesis Sec. 4.4: k identified per surface from the simulator volumes",
+            "seed thesis Sec. 4.5, eq. (19): mode-and-mechanism factor MM = 0.05 on the backside (a backside level "
+            "far from the articular one is a wear-mode difference: loop.level.surface_transfer)",
+            "seed thesis Sec. 4.4: k_A/k_B about 424, explained by wear modes (errata item 9)",
+            "seed thesis Sec. 3.1: McNulty et al. [65], about 20 % of gravimetric wear on the backside",
+        ),
+        term=_surface_term,
         active=_surfaces_present,
     ),
     "pressure_power": Effect(
@@ -524,7 +510,7 @@ def _interpret_term(effect: Effect, fit: EffectFit, pm) -> str:
                 f"to {pm('f_inf')} x the model")
     if effect.name == "cycle_drift":
         return f"wear rate {pm('f0')} x the model at N = 0, changing by {100 * v['beta_per_mc']:+.1f} %/Mc"
-    if effect.name == "surface_mode":
+    if effect.name == "calibration":
         return "; ".join(f"{n.replace('factor_', '')} wear {pm(n)} x the model" for n in fit.fitted)
     if effect.name == "pressure_power":
         return (f"wear rate {pm('f_ref')} x (p/{fit.refs['mean_pressure_mpa_ref']:.3g} MPa)^b x the model, "

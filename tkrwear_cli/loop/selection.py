@@ -38,7 +38,7 @@ AMBIGUOUS_DBIC = 6.0
 PRESCREEN_DBIC = -2.0
 N_VARIANCE_PARAMS = 2
 #: effects the selection does not try: the calibration already is the per-surface factor
-NOT_CANDIDATES = ("surface_mode", "calibration")
+NOT_CANDIDATES = ("calibration",)
 
 
 def clusters_of(rows: LoopData) -> np.ndarray:

@@ -47,7 +47,6 @@ SPLIT_OF_MECHANISM = {
     "fluid_absorption": "implant",
     "pressure_dependence": "condition",
     "cross_shear_dependence": "condition",
-    "surface_mode": "implant",
     "calibration": "implant",
 }
 
