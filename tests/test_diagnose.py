@@ -43,6 +43,19 @@ def _diag(base, truth, seed, measurement="gravimetric"):
     return run_diagnose(synthesize(base, truth, seed=seed, measurement=measurement), base, n_boot=20, seed=seed)
 
 
+def _diag_seeds(base, truth, seeds, measurement="gravimetric"):
+    """:func:`_diag` for each seed, the seeds spread over the available cores (independent runs)."""
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    seeds = list(seeds)
+    jobs = min(len(seeds), len(os.sched_getaffinity(0)))
+    if jobs < 2:
+        return [_diag(base, truth, s, measurement) for s in seeds]
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        return list(pool.map(_diag, [base] * len(seeds), [truth] * len(seeds), seeds, [measurement] * len(seeds)))
+
+
 def _mechs(res):
     return {s["mechanism"] for s in res["selected_effects"]}
 
@@ -92,7 +105,7 @@ def test_level_fit_is_the_weighted_least_squares_minimiser_with_clustered_se():
 def test_pure_scale_factor_yields_calibration_and_no_effect_in_nine_of_ten_seeds():
     base = _base()
     truth = {"form": "surface_factor", "factors": {"articular": 3.0, "backside": 3.0}}
-    results = [_diag(base, truth, s) for s in SEEDS]
+    results = _diag_seeds(base, truth, SEEDS)
     assert sum(r["status"] == "calibration_only" for r in results) >= 9
     for r in results:
         assert r["calibration"]["factor"]["articular"] == pytest.approx(3.0, rel=0.15)
@@ -101,8 +114,7 @@ def test_pure_scale_factor_yields_calibration_and_no_effect_in_nine_of_ten_seeds
 
 def test_noise_only_claims_nothing_in_ten_of_ten_seeds():
     base = _base()
-    for s in SEEDS:
-        r = _diag(base, None, 100 + s)
+    for s, r in zip(SEEDS, _diag_seeds(base, None, [100 + s for s in SEEDS])):
         assert r["status"] == "calibration_only", (s, r["status"])
         assert not r["selected_effects"] and not r["ambiguous"]
 
@@ -131,8 +143,7 @@ def test_each_mechanism_is_selected_or_ambiguous_never_another_single_mechanism(
     mech = case.replace("_power", "")
     base = make()
     found = 0
-    for s in SEEDS:
-        r = _diag(base, truth, s, meas)
+    for s, r in zip(SEEDS, _diag_seeds(base, truth, SEEDS, meas)):
         hit = mech in _mechs(r) or mech in _ambiguous_mechs(r)
         found += hit
         # never a different mechanism claimed alone
@@ -142,8 +153,7 @@ def test_each_mechanism_is_selected_or_ambiguous_never_another_single_mechanism(
 
 def test_outside_the_registry_is_unexplained():
     base = _base()
-    for s in SEEDS:
-        r = _diag(base, {"form": "oscillation", "amplitude": 0.35, "period_mc": 1.5}, s)
+    for r in _diag_seeds(base, {"form": "oscillation", "amplitude": 0.35, "period_mc": 1.5}, SEEDS):
         assert r["unexplained"] is True and r["status"] == "unexplained"
         assert any(u.startswith("interval_pattern") for u in r["unexplained_structure"])
 

@@ -147,9 +147,8 @@ class Effect:
         the result is :math:`g_s \\hat V F` (multiplicative) or :math:`g_s \\hat V + A` (additive).
         """
         t = self.term(fit.values, rows, fit.refs)
-        g = np.ones(rows.n_rows)
-        for s in ("articular", "backside"):
-            g[rows.surface == s] = fit.values.get(f"level_{s}", 1.0)
+        v = fit.values
+        g = np.where(rows.backside, v.get("level_backside", 1.0), v.get("level_articular", 1.0))
         return g * base * t if self.kind == "multiplicative" else g * base + t
 
     def fit(self, rows: LoopData, base: np.ndarray, with_level: bool = False) -> EffectFit:
@@ -240,7 +239,7 @@ def _drift_term(v, rows, refs):
 
 
 def _surface_term(v, rows, refs):
-    return np.where(rows.surface == "backside", v["factor_backside"], v["factor_articular"])
+    return np.where(rows.backside, v["factor_backside"], v["factor_articular"])
 
 
 def _surfaces_present(rows):
@@ -287,10 +286,7 @@ def _surface_mean_refs(rows, base):
 
 
 def _surface_scale(rows, refs):
-    out = np.zeros(rows.n_rows)
-    for s in np.unique(rows.surface):
-        out[rows.surface == s] = refs.get(f"mean_pred_{s}_mm3", np.nan)
-    return out
+    return np.where(rows.backside, refs.get("mean_pred_backside_mm3", np.nan), refs.get("mean_pred_articular_mm3", np.nan))
 
 
 def _fluid_term(v, rows, refs):

@@ -16,6 +16,7 @@ broadcast to each measured implant of that (surface, condition, interval).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 from dataclasses import dataclass, field
 
@@ -203,6 +204,11 @@ class LoopData(IntervalRows):
     @property
     def n_rows(self) -> int:
         return int(len(self.measured_mm3))
+
+    @functools.cached_property
+    def backside(self) -> np.ndarray:
+        """Boolean mask of the backside rows (cached: the fits evaluate it thousands of times)."""
+        return self.surface == "backside"
 
     @property
     def unit(self) -> np.ndarray:
