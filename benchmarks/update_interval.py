@@ -8,7 +8,7 @@ one (cumulative over the 3 Mc). Volumes are `predicted_mm3` (sum of nodal depth 
 
 `predict` refuses X = 1.0 (its 0.5 Mc weighing interval must be a whole number of updates);
 the script records that refusal and computes X = 1.0 with the same building blocks in-process
-(`effective_config`, `make_law_factory`, `knee_fields`, `evolve`, as `run_predict` calls them).
+(`upstream_config`, `make_law_factory`, `knee_fields`, `evolve`, as `run_predict` calls them).
 Per-interval volumes are compared on 1 Mc intervals (all X) and on 0.5 Mc intervals (X <= 0.5).
 Writes benchmarks/out/update_interval.{csv,md}.
 """
@@ -40,14 +40,13 @@ def in_process(run, x):
     """X that `predict` refuses: the same loop as run_predict, volumes per update."""
     from tkrwear_cli.stages.knee import knee_fields
     from tkrwear_cli.stages.predict import make_law_factory
-    from tkrwear_cli.stages.simulate import effective_config
+    from tkrwear_cli.stages.simulate import upstream_config
     from tkrwear_cli.wear.evolution import evolve
 
-    cfg = effective_config(run, ["wear.update_mc=%r" % x, *[COMMON[i + 1] for i in range(0, len(COMMON), 2)]])
+    cfg = upstream_config(run, ["wear.update_mc=%r" % x, *[COMMON[i + 1] for i in range(0, len(COMMON), 2)]])
     out = RUNS / "update_interval_inprocess" / f"x{x}"
     recs = evolve(run / "mesh" / "part.msh", lambda m: knee_fields(cfg, m)[0], make_law_factory(cfg),
-                  cfg.wear.update_mc, cfg.wear.total_mc, out, creep=cfg.wear.creep,
-                  periodic_rtol=cfg.wear.periodic_rtol)
+                  cfg.wear.update_mc, cfg.wear.total_mc, out, creep=cfg.wear.creep)
     vols = [r.surfaces["articular"]["wear_volume_depth_mm3"] for r in recs]
     return vols, x, max_depth_mm(run, recs[-1].worn_msh)
 

@@ -570,18 +570,10 @@ class KneeRigidResult:
 
 
 def _waveform(cfg: KneeRunConfig, n_frames: int):
-    from tkrwear_cli.loading.gait import iso14243_3, read_waveform_csv, resample, scaled
+    from tkrwear_cli.loading.cycle import gait_cycle, require_displacement_control
 
-    if cfg.gait.csv_path:
-        wf = resample(read_waveform_csv(cfg.gait.csv_path, kind="displacement"), n_frames)
-    elif cfg.gait.waveform == "iso14243_3":
-        wf = iso14243_3(n_frames)
-    else:
-        raise TkrwearError(f"gait.waveform: '{cfg.gait.waveform}' is force controlled; the rigid-body "
-                           "fast path expected 'iso14243_3' (displacement control) or a displacement csv_path")
-    g = cfg.gait
-    return scaled(wf, {"axial_force_n": g.axial_force_scale, "ie_rotation_deg": g.ie_rotation_scale,
-                       "ap_displacement_mm": g.ap_displacement_scale})
+    require_displacement_control(cfg.gait, "the rigid-body fast path")
+    return gait_cycle(cfg.gait, n_frames)
 
 
 def simulate_knee_rigid(cfg: KneeRunConfig, msh_path, n_frames: int | None = None,

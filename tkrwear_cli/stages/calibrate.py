@@ -219,12 +219,12 @@ def _knee_inputs(run_dir, data, overrides):
     input records (mesh config and mesh, simulate summary and fields): the --measured modes."""
     from tkrwear_cli.stages.knee import read_fields
     from tkrwear_cli.stages.mesh import CONFIG_FILE, MESH_FILE
-    from tkrwear_cli.stages.simulate import effective_config
+    from tkrwear_cli.stages.simulate import upstream_config
     from tkrwear_cli.wear.evolution import surface_frames
 
     man = read_manifest(run_dir, "mesh")
     sim_man = read_manifest(run_dir, "simulate")
-    cfg = effective_config(run_dir, overrides)
+    cfg = upstream_config(run_dir, overrides)
     if hasattr(cfg, "geometry"):
         raise TkrwearError(f"{run_dir}: calibrate --measured needs a knee run (a design config), not a benchmark part")
     fields_path = run_dir / "simulate" / "fields_articular.npz"
@@ -243,10 +243,17 @@ def _fit_surface(cfg, frames, rows, surface, n_grid, decades, m_held=None):
                                                  fit_level_at, identifiability)
     from tkrwear_cli.wear.laws import EnergyMOParams
 
+    from dataclasses import replace as _replace
+
+    from tkrwear_cli.wear.factory import law_factory
+
     w = cfg.wear
-    mu = cfg.contact.articular_friction if surface == "articular" else cfg.contact.backside_friction
-    mm = 1.0 if surface == "articular" else w.mode_mechanism_backside
-    base = EnergyMOParams(mu=mu, mode_mechanism=mm)
+    if w.law != "energy_mo":
+        cfg = cfg.model_copy(update={"wear": w.model_copy(update={"law": "energy_mo", "params": {
+            k: v for k, v in w.params.items() if k == "energy_mo"}})})
+        w = cfg.wear
+    # the run config's energy_mo parameters of the surface (MM, mu, texture factor ...), as predict builds them
+    base = _replace(law_factory(w, cfg.contact)(surface).params)
     iv = KneeIntervals([r["interval_start_mc"] for r in rows], [r["interval_end_mc"] for r in rows],
                        [r["measured_mean_mm3"] for r in rows])
     model = FrozenGeometryModel(frames, iv, w.update_mc, base, w.periodic_rtol)

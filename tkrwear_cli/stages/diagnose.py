@@ -68,24 +68,12 @@ SUGGEST = ("simulate", "measurement", "none")
 
 
 def _law_of(run_dir: Path):
-    """The wear law predict ran and its level parameters (for what the calibration means)."""
+    """The wear law predict ran and its articular parameters (what the calibration acts on)."""
     import json
 
     s = json.loads((Path(run_dir) / "predict" / "summary.json").read_text())
-    law = s.get("law")
-    snap = json.loads((Path(run_dir) / "predict" / "manifest.json").read_text()).get("config", {})
-    given = dict(((snap.get("wear") or {}).get("params") or {}).get(law, {}))
-    try:
-        from tkrwear_cli.wear.laws import WEAR_LAWS
-
-        defaults = WEAR_LAWS[law].params_type()
-        given = {**{k: getattr(defaults, k) for k in defaults.__dataclass_fields__}, **given}
-    except Exception:  # a law without defaults (archard: k comes from identify-k)
-        pass
-    if law == "archard" and (Path(run_dir) / "identify-k" / "summary.json").is_file():
-        k = json.loads((Path(run_dir) / "identify-k" / "summary.json").read_text())
-        given["k_mm3_per_nm"] = k.get("k_articular_mean")
-    return law, given
+    params = (s.get("law_params") or {}).get("articular", {}).get("values", {})
+    return s.get("law"), params
 
 
 def _kinematic_conditions(run_dir: Path, man: dict, rows, progress) -> dict:
@@ -103,12 +91,10 @@ def _kinematic_conditions(run_dir: Path, man: dict, rows, progress) -> dict:
     from tkrwear_cli.stages.knee import knee_fields, unworn_from_simulate
     from tkrwear_cli.stages.mesh import MESH_FILE
     from tkrwear_cli.stages.predict import make_law_factory
-    from tkrwear_cli.stages.simulate import effective_config
+    from tkrwear_cli.stages.simulate import upstream_config, with_overrides
     from tkrwear_cli.wear.evolution import frozen_interval_volume_mm3
 
-    overrides = json.loads((Path(run_dir) / "predict" / "manifest.json").read_text()).get("config", {}).get(
-        "overrides", [])
-    cfg = effective_config(run_dir, overrides)
+    cfg = upstream_config(run_dir, [], stage="predict")
     k = None
     if cfg.wear.law == "archard":
         s = json.loads((Path(run_dir) / "identify-k" / "summary.json").read_text())
@@ -120,7 +106,7 @@ def _kinematic_conditions(run_dir: Path, man: dict, rows, progress) -> dict:
         chain = {"state": cached[2]} if cached is not None else None
         fields, _, _ = knee_fields(c, msh, chain=chain, progress=None)
         law = make_law_factory(c, k)
-        return {s: frozen_interval_volume_mm3(law(s), f, 0.5e6, c.wear.periodic_rtol) for s, f in fields.items()
+        return {s: frozen_interval_volume_mm3(law(s), f, 0.5e6) for s, f in fields.items()
                 if s in set(rows.surface)}
 
     progress("diagnose: simulating the test conditions that could separate the ambiguous candidates "
@@ -128,7 +114,7 @@ def _kinematic_conditions(run_dir: Path, man: dict, rows, progress) -> dict:
     v0 = volumes(cfg)
     out = {}
     for name, (items, text) in BUILTIN_KINEMATIC.items():
-        vc = volumes(effective_config(run_dir, list(overrides) + items))
+        vc = volumes(with_overrides(cfg, items, f"test condition {name}"))
         ratio = np.array([vc[s] / v0[s] for s in rows.surface])
         progress(f"  {name}: model volume x " + ", ".join(f"{s} {vc[s] / v0[s]:.3f}" for s in v0))
         out[name] = (rows, rows.predicted_mm3 * ratio, text + " (frozen-geometry ratio of the model's volumes)")

@@ -18,7 +18,7 @@ from tkrwear_cli.errors import TkrwearError
 from tkrwear_cli.io.atomic import write_json
 from tkrwear_cli.stages.common import SUMMARY, building, input_records, read_manifest, sha256, write_manifest
 from tkrwear_cli.stages.mesh import CONFIG_FILE, MESH_FILE
-from tkrwear_cli.stages.simulate import effective_config
+from tkrwear_cli.stages.simulate import upstream_config
 
 THESIS_K = {"articular": (1.03e-7, 0.22e-7), "backside": (2.43e-10, 0.52e-10)}  # seed Tables 10-11, for comparison
 
@@ -190,7 +190,7 @@ def run_identify_k(run_dir: Path, measured_csv: Path, implant: str = "all", over
         raise TkrwearError(f"{measured_csv}: measured-data file not found")
     if jobs is not None and jobs < 1:
         raise TkrwearError(f"--jobs {jobs}: expected a positive number of worker processes")
-    cfg = effective_config(run_dir, overrides or [])
+    cfg = upstream_config(run_dir, overrides or [])
     measured = read_measured(measured_csv)
     targets = _targets(measured, implant)
     jobs = default_jobs(len(targets)) if jobs is None else jobs

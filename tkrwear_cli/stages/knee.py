@@ -14,10 +14,34 @@ from pathlib import Path
 
 import numpy as np
 
+from tkrwear_cli.errors import TkrwearError
+
 #: the FE gait's final state, written by simulate (pickle; read back only by this tool)
 GAIT_STATE = "gait_state.pkl"
 #: config sections that define the gait solution on a given mesh
 GAIT_SECTIONS = ("material", "gait", "contact", "solver")
+
+
+def check_solver_settings(cfg) -> None:
+    """Refuse, with one line, a setting the chosen knee solver cannot honour.
+
+    * ``cad.tray_mesh``: no solver uses a CAD tray (the deformable gait's tray is the analytic
+      plane and lock faces, the rigid-body fast path has no tray);
+    * ``cad.femur_mesh``: honoured by the rigid-body fast path only (the deformable gait's femur is
+      the analytic condyle pair);
+    * a force-controlled ``gait.waveform``: both solvers drive the femur by displacement.
+    """
+    from tkrwear_cli.loading.cycle import require_displacement_control
+
+    cad = cfg.cad
+    solver = "the rigid-body fast path" if cfg.material.is_rigid else "the deformable knee gait"
+    if cad is not None and cad.tray_mesh:
+        raise TkrwearError(f"cad.tray_mesh = {cad.tray_mesh!r}: {solver} does not use a CAD tray (docs/cad.md); "
+                           f"remove the key")
+    if cad is not None and cad.femur_mesh and not cfg.material.is_rigid:
+        raise TkrwearError(f"cad.femur_mesh = {cad.femur_mesh!r}: the deformable knee gait uses the analytic condyles; "
+                           f"only the rigid-body fast path (material.name = 'rigid_*') honours a CAD femur")
+    require_displacement_control(cfg.gait, solver)
 
 
 def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict | None = None,
@@ -30,6 +54,7 @@ def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict
     insert after each geometry update): the FE gait starts from ``chain["state"]`` when it
     is there (``run_knee_gait(warm_start=...)``) and leaves its final state in it.
     """
+    check_solver_settings(cfg)
     if cfg.material.is_rigid:
         from tkrwear_cli.contact.knee_rigid import simulate_knee_rigid
 

@@ -52,7 +52,8 @@ def _mesh_knee(cfg, tmp: Path, progress) -> dict:
     """Insert mesh, previews, and the gait waveform preview (analytic rigid femur and tray)."""
     from tkrwear_cli.geometry.knee import build_insert
     from tkrwear_cli.geometry.previews import render_previews
-    from tkrwear_cli.loading.gait import WAVEFORMS, plot_waveform, public_points_iso14243_3, read_waveform_csv
+    from tkrwear_cli.loading.cycle import gait_cycle, is_scaled
+    from tkrwear_cli.loading.gait import plot_waveform, public_points_iso14243_3
 
     progress(f"mesh: building insert '{cfg.name}' ({cfg.lock.kind} lock, interference "
              f"{cfg.lock.interference_mm} mm), level {cfg.mesh.level}, h = {cfg.mesh.size_contact_mm} mm")
@@ -68,8 +69,8 @@ def _mesh_knee(cfg, tmp: Path, progress) -> dict:
     summary["quality_mean_sicn"] = summary["quality_minSICN"]["mean"]
     previews = render_previews(tmp / MESH_FILE, cfg, tmp / "previews")
     g = cfg.gait
-    wave = read_waveform_csv(g.csv_path) if g.csv_path else WAVEFORMS[g.waveform](g.n_frames)
-    public = public_points_iso14243_3() if g.waveform == "iso14243_3" and not g.csv_path else None
+    wave = gait_cycle(g)  # what the solvers are driven by, scale factors included
+    public = public_points_iso14243_3() if g.waveform == "iso14243_3" and not g.csv_path and not is_scaled(g) else None
     plot_waveform(wave, tmp / "gait.png", public_points=public)
     summary.update({"design": cfg.name, "lock": cfg.lock.kind, "interference_mm": cfg.lock.interference_mm,
                     "mesh_level": cfg.mesh.level, "size_contact_mm": cfg.mesh.size_contact_mm,

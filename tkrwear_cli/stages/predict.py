@@ -22,35 +22,16 @@ from tkrwear_cli.io.atomic import write_json
 from tkrwear_cli.io.meshfiles import read_mesh
 from tkrwear_cli.stages.common import SUMMARY, building, input_records, read_manifest, sha256, write_manifest
 from tkrwear_cli.stages.mesh import CONFIG_FILE, MESH_FILE
-from tkrwear_cli.stages.simulate import effective_config
+from tkrwear_cli.stages.simulate import upstream_config, with_overrides
 
 INTERVAL_MC = 0.5
 
 
 def make_law_factory(cfg, k_by_surface: dict | None = None):
-    """Surface name -> wear law of ``cfg.wear.law`` with the surface's parameters."""
-    from tkrwear_cli.wear.laws import WEAR_LAWS, make_law
+    """Surface name -> wear law of ``cfg.wear.law`` (:func:`tkrwear_cli.wear.factory.law_factory`)."""
+    from tkrwear_cli.wear.factory import law_factory
 
-    law = cfg.wear.law
-    if law not in WEAR_LAWS:
-        raise TkrwearError(f"wear.law = {law!r}: expected one of {', '.join(sorted(WEAR_LAWS))}")
-
-    def factory(surface: str):
-        from tkrwear_cli.wear import laws
-
-        given = dict(cfg.wear.params.get(law, {}))
-        if law == "energy_mo":
-            mm = 1.0 if surface == "articular" else cfg.wear.mode_mechanism_backside
-            mu = cfg.contact.articular_friction if surface == "articular" else cfg.contact.backside_friction
-            return make_law(law, laws.EnergyMOParams(**{"mode_mechanism": mm, "mu": mu, **given}))
-        if law == "archard":
-            if not k_by_surface or surface not in k_by_surface:
-                raise TkrwearError(f"wear.law = 'archard' needs k for the {surface} surface: run "
-                                   f"`tkrwear identify-k` on this run directory first")
-            return make_law(law, laws.ArchardParams(k_mm3_per_nm=k_by_surface[surface]))
-        return make_law(law, WEAR_LAWS[law].params_type(**given)) if given else make_law(law)
-
-    return factory
+    return law_factory(cfg.wear, cfg.contact, k_by_surface)
 
 
 def condition_configs(run_dir: Path, cfg, overrides: list[str]) -> dict:
@@ -58,7 +39,7 @@ def condition_configs(run_dir: Path, cfg, overrides: list[str]) -> dict:
     out = {"default": cfg}
     for name, items in cfg.conditions.items():
         if name != "default":
-            out[name] = effective_config(run_dir, list(overrides) + list(items))
+            out[name] = with_overrides(cfg, list(items), f"conditions.{name}")
     return out
 
 
@@ -84,16 +65,12 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
     run_dir = Path(run_dir)
     man = read_manifest(run_dir, "mesh")
     sim_man = read_manifest(run_dir, "simulate")
-    cfg = effective_config(run_dir, overrides or [])
+    cfg = upstream_config(run_dir, overrides or [])
     if hasattr(cfg, "geometry"):
         raise TkrwearError(f"{run_dir}: predict needs a knee run (a design config), not a benchmark part")
     if measured_csv is not None and not Path(measured_csv).is_file():
         raise TkrwearError(f"{measured_csv}: measured-data file not found")
-    k_by_surface = None
-    if cfg.wear.law == "archard":
-        read_manifest(run_dir, "identify-k")  # refuses a missing or changed identify-k stage
-        s = json.loads((run_dir / "identify-k" / SUMMARY).read_text())
-        k_by_surface = {sf: s[f"k_{sf}_mean"] for sf in ("articular", "backside") if s.get(f"k_{sf}_mean")}
+    k_by_surface = _identified_k(run_dir, cfg)
     t0 = time.perf_counter()
     w = cfg.wear
     n_upd = int(round(w.total_mc / w.update_mc))
@@ -129,8 +106,7 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
                 return fields
 
             records = evolve(run_dir / "mesh" / MESH_FILE, simulate, make_law_factory(cfg_c, k_by_surface),
-                             w.update_mc, w.total_mc, tmp / "worn" / cond, creep=w.creep,
-                             periodic_rtol=w.periodic_rtol, progress=on_update)
+                             w.update_mc, w.total_mc, tmp / "worn" / cond, creep=w.creep, progress=on_update)
             all_records[cond] = records
             surfaces = sorted(records[0].surfaces)
             upd_rows += [{"condition": cond, "surface": s, **r.row(s)} for r in records for s in surfaces]
@@ -219,7 +195,8 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
                 err_summary[s] = {"mean_error_pct": float(np.mean(e)), "rms_error_pct": float(math.sqrt(np.mean(np.square(e)))),
                                   "per_interval_error_pct": e}
         summary = {
-            "status": "complete", "law": w.law, "contact_model": meta.get("contact_model"), "material": cfg.material.name,
+            "status": "complete", "law": w.law, "law_params": _law_params(cfg, k_by_surface, surfaces),
+            "contact_model": meta.get("contact_model"), "material": cfg.material.name,
             "surfaces": surfaces, "backside": meta.get("backside", "simulated"),
             "approximate_loading": bool(meta.get("approximate_loading", True)),
             "update_mc": w.update_mc, "total_mc": w.total_mc, "creep": w.creep, "effects": sorted(w.effects),
@@ -242,6 +219,26 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
     _print_table(rows, progress)
     progress(f"predict: {time.perf_counter() - t0:.0f} s -> {run_dir / 'predict'} (plots: {', '.join(plots)})")
     return summary
+
+
+def _law_params(cfg, k_by_surface, surfaces) -> dict:
+    """Per surface the law's parameters and where each came from (wear.params, run config, default)."""
+    import dataclasses
+
+    from tkrwear_cli.wear.factory import parameter_sources
+
+    law = make_law_factory(cfg, k_by_surface)
+    return {s: {"values": dataclasses.asdict(law(s).params),
+                "source": parameter_sources(cfg.wear, cfg.contact, s, k_by_surface)} for s in surfaces}
+
+
+def _identified_k(run_dir: Path, cfg) -> dict | None:
+    """Archard's k per surface from identify-k, unless ``wear.params.archard.k_mm3_per_nm`` gives it."""
+    if cfg.wear.law != "archard" or "k_mm3_per_nm" in cfg.wear.params.get("archard", {}):
+        return None
+    read_manifest(run_dir, "identify-k")  # refuses a missing or changed identify-k stage
+    s = json.loads((run_dir / "identify-k" / SUMMARY).read_text())
+    return {sf: s[f"k_{sf}_mean"] for sf in ("articular", "backside") if s.get(f"k_{sf}_mean")}
 
 
 def _band(measured_csv: Path, pred_table, tmp: Path, progress) -> dict:

@@ -66,20 +66,18 @@ class UpdateRecord:
 
 def evolve(msh_path: Path, simulate: Callable[[Path], dict], make_law: Callable[[str], object],
            update_mc: float, total_mc: float, out_dir: Path, creep: bool = True,
-           cycles_per_minute: float = 60.0, periodic_rtol: float | None = None,
-           progress=None) -> list[UpdateRecord]:
+           cycles_per_minute: float = 60.0, progress=None) -> list[UpdateRecord]:
     """Run the wear loop and write ``out_dir/worn_<k>.msh`` and ``.stl`` after each update.
 
     Parameters
     ----------
     msh_path : the unworn insert mesh (gmsh, tags of ``tkrwear_cli.geometry.tags``).
     simulate : contact fields per surface of a mesh file.
-    make_law : surface name -> a wear law (``tkrwear_cli.wear.laws``) for that surface.
+    make_law : surface name -> a wear law (``tkrwear_cli.wear.laws``) for that surface, with its
+        run options (energy_mo's periodicity tolerance: ``tkrwear_cli.wear.factory.law_factory``).
     update_mc, total_mc : geometry update interval and duration (million cycles).
     creep : add seed eq. (18) creep (natural log) to the surface motion; it moves the
         geometry (dimensional change) but is not counted as wear volume (gravimetric).
-    periodic_rtol : energy_mo only: None for the seed's practice (one cycle after the
-        preconditioning, times the cycles of the update), else cycles until periodic.
 
     Returns
     -------
@@ -115,8 +113,7 @@ def evolve(msh_path: Path, simulate: Callable[[Path], dict], make_law: Callable[
             if surface not in laws:
                 laws[surface] = make_law(surface)
                 states[surface] = laws[surface].initial_state(frames)
-            kw = {"rtol": periodic_rtol} if laws[surface].name == "energy_mo" else {}
-            d, states[surface] = laws[surface].depth(frames, states[surface], update_mc * 1e6, **kw)
+            d, states[surface] = laws[surface].depth(frames, states[surface], update_mc * 1e6)
             depth_wear[ids] += d
             c = np.zeros(len(ids))
             if creep:
@@ -156,7 +153,7 @@ def evolve(msh_path: Path, simulate: Callable[[Path], dict], make_law: Callable[
     return records
 
 
-def frozen_interval_volume_mm3(law, fields: dict, cycles: float, periodic_rtol: float | None = None) -> float:
+def frozen_interval_volume_mm3(law, fields: dict, cycles: float) -> float:
     """Wear volume of ``cycles`` gait cycles on fixed fields (no geometry update), mm^3.
 
     .. math:: V = \\sum_i d_i A_i, \\quad d = \\text{law.depth}(\\text{frames}, \\text{initial state}, N)
@@ -165,6 +162,5 @@ def frozen_interval_volume_mm3(law, fields: dict, cycles: float, periodic_rtol: 
     moves; used to compare test conditions on the unworn insert.
     """
     frames = surface_frames(fields)
-    kw = {"rtol": periodic_rtol} if law.name == "energy_mo" else {}
-    d, _ = law.depth(frames, law.initial_state(frames), cycles, **kw)
+    d, _ = law.depth(frames, law.initial_state(frames), cycles)
     return float(np.dot(d, frames.nodal_area_mm2))

@@ -120,6 +120,8 @@ class WearLaw(ABC):
     name: ClassVar[str]
     params_type: ClassVar[type]
     history_dependent: ClassVar[bool] = False
+    #: appended to the factory's error when a parameter without default is missing
+    missing_hint: ClassVar[str] = ""
 
     def __init__(self, params=None):
         if params is None:
@@ -136,6 +138,19 @@ class WearLaw(ABC):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.params!r})"
+
+    @classmethod
+    def surface_defaults(cls, wear, contact, surface: str, k_by_surface: dict | None = None) -> dict:
+        """Parameter values a run config implies for ``surface`` (overridden by ``wear.params``).
+
+        ``wear``/``contact`` are the run config's sections (duck-typed); none by default.
+        """
+        return {}
+
+    @classmethod
+    def from_config(cls, params, wear) -> "WearLaw":
+        """The law with ``params`` and the run options of the ``wear`` section it uses."""
+        return cls(params)
 
     def initial_state(self, frames: SurfaceFrames):
         """The state before the first cycle (``None`` for history-free laws)."""
@@ -175,6 +190,12 @@ class ArchardLaw(WearLaw):
 
     name = "archard"
     params_type = ArchardParams
+    missing_hint = " or run `tkrwear identify-k` on this run directory first"
+
+    @classmethod
+    def surface_defaults(cls, wear, contact, surface, k_by_surface=None):
+        """k of ``surface`` identified by identify-k (``k_by_surface``), when there is one."""
+        return {"k_mm3_per_nm": k_by_surface[surface]} if k_by_surface and surface in k_by_surface else {}
 
     def cycle_depth(self, frames, state=None):
         k = self.params.k_mm3_per_nm / NMM_PER_NM
@@ -478,6 +499,22 @@ class EnergyMOLaw(WearLaw):
     name = "energy_mo"
     params_type = EnergyMOParams
     history_dependent = True
+    #: periodicity tolerance :meth:`depth` uses when none is passed (``wear.periodic_rtol`` via from_config)
+    periodic_rtol: float | None = 1e-9
+
+    @classmethod
+    def surface_defaults(cls, wear, contact, surface, k_by_surface=None):
+        """Seed eq. (19): MM = 1 on the articular surface, ``wear.mode_mechanism_backside`` on the
+        backside; mu of the surface's counterface."""
+        art = surface == "articular"
+        return {"mode_mechanism": 1.0 if art else wear.mode_mechanism_backside,
+                "mu": contact.articular_friction if art else contact.backside_friction}
+
+    @classmethod
+    def from_config(cls, params, wear):
+        law = cls(params)
+        law.periodic_rtol = wear.periodic_rtol
+        return law
 
     def _cycle(self, frames: SurfaceFrames, cmo_rad: np.ndarray, count_wear: bool):
         q = self.params
@@ -551,7 +588,7 @@ class EnergyMOLaw(WearLaw):
         raise TkrwearError(f"energy_mo: per-cycle depth not periodic to rtol={rtol:g} "
                            f"after max_cycles={max_cycles}")
 
-    def depth(self, frames, state, cycles, *, rtol: float | None = 1e-9,
+    def depth(self, frames, state, cycles, *, rtol: float | None | str = "law",
               max_cycles: int = 100_000):
         """Wear depth per node over ``cycles`` cycles (mm) and the state after them.
 
@@ -561,10 +598,13 @@ class EnergyMOLaw(WearLaw):
         is the (periodic) state after cycle k. A fractional last cycle counts as that fraction
         of the cycle's depth. Raises :class:`TkrwearError` if not periodic within
         ``max_cycles``. With ``rtol=None`` it is the seed's practice: one cycle (after the
-        preconditioning of :meth:`initial_state`) times ``cycles``.
+        preconditioning of :meth:`initial_state`) times ``cycles``. Not given: the law's
+        :attr:`periodic_rtol` (1e-9, or ``wear.periodic_rtol`` for a law built by ``from_config``).
         """
         n = check_value(self.name, "cycles", cycles, unit="cycles", lo=0.0)
         phi = self._check_state(frames, state)
+        if isinstance(rtol, str):
+            rtol = self.periodic_rtol
         if rtol is None:
             d, phi = self._cycle(frames, phi, count_wear=True)
             return n * d, OrientationState(np.rad2deg(phi))

@@ -1,0 +1,125 @@
+"""Every setting is honoured by the stage that reads it, or refused there with one line (issue 14).
+
+Each test is about one setting that an earlier version silently ignored.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, fast_knee_run, tkrwear_cli_run
+
+tk = tkrwear_cli_run
+DATA = ROOT / "data" / "knee_simulator_amk_interval_wear.csv"
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    return fast_knee_run(tmp_path_factory.mktemp("settings") / "run", n_frames=12)
+
+
+def _one_line_error(res, needle):
+    assert res.returncode == 2, res.stdout + res.stderr
+    err = res.stderr.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and needle in err[0], res.stderr
+
+
+def _psa(run):
+    f = np.load(run / "simulate/fields_articular.npz")
+    return float(((f["pressure_mpa"] * np.linalg.norm(f["slip_mm"][..., :2], axis=2)).sum(0) * f["nodal_area_mm2"]).sum())
+
+
+def test_archard_k_from_wear_params_is_honoured_without_identify_k(run):
+    """`--set wear.params.archard.k_mm3_per_nm` used to change nothing (predict took identify-k's k)."""
+    common = ("--set", 'wear.law="archard"', "--set", "wear.total_mc=0.5", "--set", "wear.update_mc=0.5",
+              "--set", "wear.creep=false")
+    vols = {}
+    for k in (1e-7, 3e-7):
+        tk("predict", "--run", run, *common, "--set", f"wear.params.archard.k_mm3_per_nm={k}")
+        s = json.loads((run / "predict/summary.json").read_text())
+        vols[k] = s["intervals"][0]["predicted_mm3"]
+        assert s["law_params"]["articular"]["source"]["k_mm3_per_nm"] == "wear.params"
+        assert vols[k] == pytest.approx(k * 1e-3 * _psa(run) * 0.5e6, rel=1e-9)
+    assert vols[3e-7] == pytest.approx(3 * vols[1e-7], rel=1e-12)
+
+
+def test_archard_without_k_or_identify_k_is_refused(run):
+    res = tk("predict", "--run", run, "--set", 'wear.law="archard"', "--set", "wear.total_mc=0.5", ok=False)
+    _one_line_error(res, "identify-k")
+
+
+@pytest.mark.parametrize("item, needle", [
+    ("wear.params.kang.ln_k0=-12.0", "wear.params.kang: given, but wear.law = 'energy_mo'"),
+    ("wear.params.energy_mo.r_w=1e-6", "wear.params.energy_mo.r_w: unknown parameter"),
+])
+def test_wear_params_for_another_law_or_an_unknown_key_are_refused(run, item, needle):
+    res = tk("predict", "--run", run, "--set", "wear.total_mc=0.5", "--set", item, ok=False)
+    _one_line_error(res, needle)
+    assert not (run / "predict" / ".tmp").exists()
+
+
+def test_energy_mo_params_are_honoured(run):
+    base = ("--set", "wear.total_mc=0.5", "--set", "wear.update_mc=0.5", "--set", "wear.creep=false")
+    tk("predict", "--run", run, *base)
+    v0 = json.loads((run / "predict/summary.json").read_text())["intervals"][0]["predicted_mm3"]
+    tk("predict", "--run", run, *base, "--set", "wear.params.energy_mo.r_w_mm=2.5e-6")
+    s = json.loads((run / "predict/summary.json").read_text())
+    r0 = s["law_params"]["articular"]["values"]["r_w_mm"]
+    assert r0 == 2.5e-6 and s["law_params"]["articular"]["source"]["mu"] == "run config"
+    from tkrwear_cli.wear.laws import EnergyMOParams
+
+    # frozen first interval: exactly linear in R_w
+    assert s["intervals"][0]["predicted_mm3"] == pytest.approx(v0 * 2.5e-6 / EnergyMOParams().r_w_mm, rel=1e-9)
+
+
+def test_wear_stages_inherit_simulate_settings_and_refuse_a_contradiction(tmp_path):
+    """identify-k and predict used to rebuild the config from the mesh stage, losing simulate's --set."""
+    r = tmp_path / "hyb"
+    tk("mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", r, "--set", 'mesh.level="low"',
+       "--set", 'material.name="rigid_j2rb"', "--set", "gait.n_frames=12")
+    tk("simulate", "--run", r, "--set", 'material.name="rigid_hybrid"')
+    tk("predict", "--run", r, "--set", "wear.total_mc=0.5")
+    s = json.loads((r / "predict/summary.json").read_text())
+    assert s["material"] == "rigid_hybrid"
+    res = tk("predict", "--run", r, "--set", 'material.name="rigid_j2rb"', ok=False)
+    _one_line_error(res, "simulate solved with material.name = 'rigid_hybrid'")
+    res = tk("identify-k", "--run", r, "--measured", DATA, "--set", "contact.articular_friction=0.1", ok=False)
+    _one_line_error(res, "simulate solved with contact.articular_friction = 0.04")
+
+
+def test_cad_tray_mesh_is_refused_by_both_solvers(tmp_path):
+    stl = tmp_path / "tray.stl"
+    stl.write_text("solid t\nendsolid t\n")
+    for mat in ("rigid_j2rb", "j2"):
+        r = tmp_path / mat
+        tk("mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", r, "--set", "mesh.size_contact_mm=2.5",
+           "--set", f'material.name="{mat}"', "--set", "gait.n_frames=12", "--set", f'cad.tray_mesh="{stl}"')
+        _one_line_error(tk("simulate", "--run", r, ok=False), "cad.tray_mesh")
+        assert not (r / "simulate").exists()
+
+
+def test_force_controlled_waveform_is_refused_by_both_solvers(tmp_path):
+    for mat in ("rigid_j2rb", "j2"):
+        r = tmp_path / mat
+        tk("mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", r, "--set", "mesh.size_contact_mm=2.5",
+           "--set", f'material.name="{mat}"', "--set", "gait.n_frames=12", "--set", 'gait.waveform="iso14243_1"')
+        _one_line_error(tk("simulate", "--run", r, ok=False), "force controlled")
+
+
+def test_one_gait_builder_scales_and_reads_csv(tmp_path):
+    from types import SimpleNamespace
+
+    from tkrwear_cli.loading.cycle import gait_cycle
+    from tkrwear_cli.loading.gait import iso14243_3, write_waveform_csv
+
+    g = SimpleNamespace(waveform="iso14243_3", csv_path=None, n_frames=20, axial_force_scale=0.6,
+                        ie_rotation_scale=2.0, ap_displacement_scale=1.0)
+    w, ref = gait_cycle(g), iso14243_3(20)
+    np.testing.assert_allclose(w.channels["axial_force_n"], 0.6 * ref.channels["axial_force_n"])
+    np.testing.assert_allclose(w.channels["ie_rotation_deg"], 2.0 * ref.channels["ie_rotation_deg"])
+    np.testing.assert_allclose(w.channels["ap_displacement_mm"], ref.channels["ap_displacement_mm"])
+    csv = tmp_path / "gait.csv"
+    write_waveform_csv(iso14243_3(50), csv)
+    g2 = SimpleNamespace(**{**vars(g), "csv_path": str(csv), "axial_force_scale": 1.0, "ie_rotation_scale": 1.0})
+    np.testing.assert_allclose(gait_cycle(g2).channels["flexion_deg"], ref.channels["flexion_deg"], atol=0.5)
