@@ -227,16 +227,12 @@ def slip_increment(pose_prev: FemurPose, pose_now: FemurPose, points_mm, normals
 
 
 def shear_traction(pressure_mpa, slip_mm, mu: float, eps_slip_mm: float) -> np.ndarray:
-    """Friction traction on the insert, ``-mu p s / sqrt(|s|^2 + eps^2)`` (MPa).
+    """Friction traction on the insert, ``-mu p s / sqrt(|s|^2 + eps^2)`` (MPa): the regularised
+    Coulomb law of the FE stage, :meth:`tkrwear_cli.contact.penalty.PenaltyCoulomb.friction_np`
+    (the normal pressure here comes from the rigid-body model, not the penalty)."""
+    from tkrwear_cli.contact.penalty import PenaltyCoulomb
 
-    The regularised Coulomb law of the FE stage (:mod:`tkrwear_cli.contact.penalty`):
-    opposite to the slip, magnitude ``mu p`` to a relative ``(eps / |s|)^2 / 2`` (1e-6 for
-    0.1 mm of slip and eps = 1e-4 mm), zero where ``p = 0`` or ``s = 0``.
-    """
-    p = np.asarray(pressure_mpa, float)
-    s = np.asarray(slip_mm, float)
-    norm = np.sqrt(np.sum(s * s, axis=-1) + eps_slip_mm**2)
-    return -mu * (p / norm)[..., None] * s
+    return PenaltyCoulomb(0.0, mu, eps_slip_mm).friction_np(pressure_mpa, slip_mm)
 
 
 # ----------------------------------------------------------------------------------------

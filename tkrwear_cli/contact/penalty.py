@@ -11,18 +11,89 @@ the tangential traction on the deformable part is
 which tends to the Coulomb slip law |t_T| = mu p for |ds_T| >> eps and vanishes for zero
 slip. The traction on the deformable part is t = p n + t_T.
 
-Each function here is pure: it returns UFL expressions of its arguments.
+The law is one object, :class:`PenaltyCoulomb`, evaluated in UFL for the forms and in NumPy for
+the written fields and the rigid path, so that what is written is what was solved. Its activation
+gap ``g_act`` (0 by default) shifts the penalty: ``p = k_n <g_act - g>``, so faces seated at
+``g = 0`` carry a pressure (the knee's backside and lock use 1e-6 mm).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import ufl
 
 
-def contact_pressure(g, k_n):
-    """p = k_n max(0, -g) (MPa) for gap g (mm) and penalty k_n (N/mm^3)."""
-    return k_n * ufl.max_value(-g, 0.0)
+
+def _value(k):
+    """A float of a float or a ``fem.Constant``."""
+    return float(np.asarray(getattr(k, "value", k)))
+
+
+@dataclass(frozen=True)
+class PenaltyCoulomb:
+    """Penalty normal contact and regularised Coulomb friction (module docstring).
+
+    .. math:: p = k_n \\langle g_{act} - g \\rangle, \\qquad
+              t_T = -\\mu p\\, s_T / \\sqrt{|s_T|^2 + \\varepsilon^2}, \\qquad t = p\\, n + t_T
+
+    Parameters
+    ----------
+    k_n : float or fem.Constant
+        Penalty stiffness (N/mm^3).
+    mu : float
+        Coulomb friction coefficient (-).
+    eps_slip_mm : float
+        Regularisation slip (mm).
+    g_act_mm : float
+        Activation gap (mm): the penalty acts for ``g < g_act``.
+    """
+
+    k_n: object
+    mu: float
+    eps_slip_mm: float
+    g_act_mm: float = 0.0
+
+    # ---- UFL (the forms)
+    def pressure_ufl(self, g):
+        """p (MPa) of gap g (mm) as UFL."""
+        if self.g_act_mm == 0.0:
+            return self.k_n * ufl.max_value(-g, 0.0)
+        return self.k_n * ufl.conditional(ufl.lt(g, self.g_act_mm), self.g_act_mm - g, 0.0)
+
+    def traction_ufl(self, g, n, s_t=None):
+        """t = p n + t_T (MPa) as UFL; ``s_t`` the tangential slip (None: frictionless)."""
+        p = self.pressure_ufl(g)
+        t = p * n
+        if s_t is not None and float(self.mu) > 0:
+            t = t - self.mu * p * s_t / ufl.sqrt(ufl.dot(s_t, s_t) + self.eps_slip_mm**2)
+        return t
+
+    # ---- NumPy (written fields, the rigid path)
+    def pressure_np(self, g) -> np.ndarray:
+        """p (MPa) of gaps g (mm)."""
+        return _value(self.k_n) * np.maximum(self.g_act_mm - np.asarray(g, float), 0.0)
+
+    def friction_np(self, pressure_mpa, slip_mm) -> np.ndarray:
+        """t_T (MPa) of pressures (...,) and tangential slips (..., 3)."""
+        p = np.asarray(pressure_mpa, float)
+        s = np.asarray(slip_mm, float)
+        if self.mu <= 0:
+            return np.zeros_like(s)
+        return -self.mu * (p / np.sqrt(np.sum(s * s, axis=-1) + self.eps_slip_mm**2))[..., None] * s
+
+    def nodal_state(self, X, du, surface_gap, rigid_increment):
+        """The law at nodes: gap_mm (n,), pressure_mpa (n,), slip_mm (n, 3), shear_traction_mpa (n, 3), normal (n, 3).
+
+        ``X`` current positions (mm), ``du`` displacement increment since the last converged step,
+        ``surface_gap`` the surface's ``gap_np``, ``rigid_increment`` (3,) or (n, 3) (mm).
+        """
+        g, nrm = surface_gap(X)
+        p = self.pressure_np(g)
+        ds = du - np.asarray(rigid_increment)
+        s_t = ds - np.sum(ds * nrm, axis=1)[:, None] * nrm
+        return g, p, s_t, self.friction_np(p, s_t), nrm
 
 
 def tangential_slip(u, u_old, n, rigid_increment):
@@ -31,49 +102,14 @@ def tangential_slip(u, u_old, n, rigid_increment):
     return ds - ufl.dot(ds, n) * n
 
 
-def contact_traction(u, u_old, surface, k_n, mu, eps_slip, rigid_increment):
-    """Traction (MPa) exerted by ``surface`` on the deformable part, as a UFL vector.
-
-    Parameters
-    ----------
-    u, u_old : displacement now and at the last converged step (mm).
-    surface : a rigid surface with ``gap_ufl(X) -> (g, n)``.
-    k_n : penalty stiffness (N/mm^3), a float or ``fem.Constant``.
-    mu : Coulomb friction coefficient (-).
-    eps_slip : regularisation slip (mm).
-    rigid_increment : displacement increment of the rigid body at X since the last step.
-    """
+def contact_traction(u, u_old, surface, law: PenaltyCoulomb, rigid_increment):
+    """Traction (MPa) exerted by ``surface`` (``gap_ufl(X) -> (g, n)``) on the deformable part,
+    evaluated at the current position X = x + u with ``law``."""
     X = ufl.SpatialCoordinate(u.ufl_function_space().mesh) + u
     g, n = surface.gap_ufl(X)
-    p = contact_pressure(g, k_n)
-    t = p * n
-    if mu is not None and float(mu) > 0:
-        s_t = tangential_slip(u, u_old, n, rigid_increment)
-        t = t - mu * p * s_t / ufl.sqrt(ufl.dot(s_t, s_t) + eps_slip**2)
-    return t
+    return law.traction_ufl(g, n, tangential_slip(u, u_old, n, rigid_increment) if law.mu > 0 else None)
 
 
-def nodal_contact_state(X, du, surface_gap, k_n, mu, eps_slip, rigid_increment):
-    """The same law evaluated at nodes in NumPy, for output fields.
-
-    Parameters
-    ----------
-    X : (n, 3) current nodal positions (mm).
-    du : (n, 3) displacement increment since the last converged step (mm).
-    surface_gap : callable X -> (g, n), the surface's ``gap_np``.
-    rigid_increment : (3,) or (n, 3) rigid displacement increment (mm).
-
-    Returns
-    -------
-    gap_mm (n,), pressure_mpa (n,), slip_mm (n, 3) tangential slip increment,
-    shear_traction_mpa (n, 3), normal (n, 3).
-    """
-    g, nrm = surface_gap(X)
-    p = k_n * np.maximum(-g, 0.0)
-    ds = du - np.asarray(rigid_increment)
-    s_t = ds - np.sum(ds * nrm, axis=1)[:, None] * nrm
-    if mu > 0:
-        t_t = -mu * p[:, None] * s_t / np.sqrt(np.sum(s_t * s_t, axis=1) + eps_slip**2)[:, None]
-    else:
-        t_t = np.zeros_like(s_t)
-    return g, p, s_t, t_t, nrm
+def nodal_contact_state(X, du, surface_gap, k_n, mu, eps_slip, rigid_increment, g_act_mm: float = 0.0):
+    """:meth:`PenaltyCoulomb.nodal_state` of the law ``(k_n, mu, eps_slip, g_act_mm)``."""
+    return PenaltyCoulomb(k_n, mu, eps_slip, g_act_mm).nodal_state(X, du, surface_gap, rigid_increment)

@@ -21,7 +21,7 @@ from dolfinx.fem import petsc as fpetsc
 from mpi4py import MPI
 
 from tkrwear_cli.config.schema import RunConfig
-from tkrwear_cli.contact.penalty import contact_traction, nodal_contact_state
+from tkrwear_cli.contact.penalty import PenaltyCoulomb, contact_traction
 from tkrwear_cli.contact.surfaces import Sphere
 from tkrwear_cli.errors import ConvergenceError
 from tkrwear_cli.fem.mandel import strain_mandel, tangent_matrix
@@ -104,12 +104,11 @@ class IndentationModel:
         self.sphere = Sphere(self.center, R)
         h_c = cfg.mesh.size_contact_mm
         self.k_n = cfg.contact.penalty_factor * instantaneous_modulus_mpa(material) / h_c
-        mu = cfg.contact.friction_coefficient
+        self.law = PenaltyCoulomb(self.k_n, cfg.contact.friction_coefficient, cfg.contact.slip_regularisation_mm)
         ds = ufl.Measure("ds", domain=msh, subdomain_data=facet_tags,
                          metadata={"quadrature_degree": cfg.contact.quadrature_degree})
         ds_c = ds(int(SurfaceTag.CONTACT))
-        t = contact_traction(self.u, self.u_old, self.sphere, self.k_n, mu,
-                             cfg.contact.slip_regularisation_mm, self.dc)
+        t = contact_traction(self.u, self.u_old, self.sphere, self.law, self.dc)
         v, du = ufl.TestFunction(self.V), ufl.TrialFunction(self.V)
         dx = self.qm.dx
         F_c = -ufl.inner(t, v) * ds_c
@@ -201,10 +200,8 @@ class IndentationModel:
             return None
         X = self.sampler.points_mm + u_n
         center = self.center.value.copy()
-        gap, p, slip, shear, _ = nodal_contact_state(
-            X, u_n - u_start, lambda Y: self.sphere.gap_np(Y, center), self.k_n,
-            self.cfg.contact.friction_coefficient, self.cfg.contact.slip_regularisation_mm,
-            center - center_start)
+        gap, p, slip, shear, _ = self.law.nodal_state(
+            X, u_n - u_start, lambda Y: self.sphere.gap_np(Y, center), center - center_start)
         return {"node_ids": self.sampler.node_ids, "points_mm": self.sampler.points_mm,
                 "triangles": self.sampler.triangles, "nodal_area_mm2": self.sampler.nodal_area_mm2,
                 "displacement_mm": u_n, "gap_mm": gap, "pressure_mpa": p, "slip_mm": slip,
