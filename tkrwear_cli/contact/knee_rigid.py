@@ -227,16 +227,12 @@ def slip_increment(pose_prev: FemurPose, pose_now: FemurPose, points_mm, normals
 
 
 def shear_traction(pressure_mpa, slip_mm, mu: float, eps_slip_mm: float) -> np.ndarray:
-    """Friction traction on the insert, ``-mu p s / sqrt(|s|^2 + eps^2)`` (MPa).
+    """Friction traction on the insert, ``-mu p s / sqrt(|s|^2 + eps^2)`` (MPa): the regularised
+    Coulomb law of the FE stage, :meth:`tkrwear_cli.contact.penalty.PenaltyCoulomb.friction_np`
+    (the normal pressure here comes from the rigid-body model, not the penalty)."""
+    from tkrwear_cli.contact.penalty import PenaltyCoulomb
 
-    The regularised Coulomb law of the FE stage (:mod:`tkrwear_cli.contact.penalty`):
-    opposite to the slip, magnitude ``mu p`` to a relative ``(eps / |s|)^2 / 2`` (1e-6 for
-    0.1 mm of slip and eps = 1e-4 mm), zero where ``p = 0`` or ``s = 0``.
-    """
-    p = np.asarray(pressure_mpa, float)
-    s = np.asarray(slip_mm, float)
-    norm = np.sqrt(np.sum(s * s, axis=-1) + eps_slip_mm**2)
-    return -mu * (p / norm)[..., None] * s
+    return PenaltyCoulomb(0.0, mu, eps_slip_mm).friction_np(pressure_mpa, slip_mm)
 
 
 # ----------------------------------------------------------------------------------------
@@ -570,18 +566,10 @@ class KneeRigidResult:
 
 
 def _waveform(cfg: KneeRunConfig, n_frames: int):
-    from tkrwear_cli.loading.gait import iso14243_3, read_waveform_csv, resample, scaled
+    from tkrwear_cli.loading.cycle import gait_cycle, require_displacement_control
 
-    if cfg.gait.csv_path:
-        wf = resample(read_waveform_csv(cfg.gait.csv_path, kind="displacement"), n_frames)
-    elif cfg.gait.waveform == "iso14243_3":
-        wf = iso14243_3(n_frames)
-    else:
-        raise TkrwearError(f"gait.waveform: '{cfg.gait.waveform}' is force controlled; the rigid-body "
-                           "fast path expected 'iso14243_3' (displacement control) or a displacement csv_path")
-    g = cfg.gait
-    return scaled(wf, {"axial_force_n": g.axial_force_scale, "ie_rotation_deg": g.ie_rotation_scale,
-                       "ap_displacement_mm": g.ap_displacement_scale})
+    require_displacement_control(cfg.gait, "the rigid-body fast path")
+    return gait_cycle(cfg.gait, n_frames)
 
 
 def simulate_knee_rigid(cfg: KneeRunConfig, msh_path, n_frames: int | None = None,
