@@ -22,19 +22,16 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
+from tkrwear_cli.config.base import Section, format_validation_error
 from tkrwear_cli.errors import TkrwearError
 
 #: Table 1 of the seed thesis (approximate element size on the contact surfaces, mm).
 MESH_LEVEL_SIZE_MM = {"low": 1.397, "medium": 0.889, "high": 0.635}
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-class InsertDesign(_Strict):
+class InsertDesign(Section):
     """UHMWPE tibial insert (size 3-4, 10 mm nominal thickness, cruciate retaining)."""
 
     insert_ml_width_mm: float = Field(71.0, gt=30.0, le=120.0)
@@ -57,7 +54,7 @@ class InsertDesign(_Strict):
     pcl_cutout_depth_mm: float = Field(9.0, gt=0.0, le=40.0)
 
 
-class FemurDesign(_Strict):
+class FemurDesign(Section):
     """Rigid CoCr femoral component: two toroidal condyles with a two-radius J-curve."""
 
     sagittal_radius_distal_mm: float = Field(35.0, gt=5.0, le=200.0)
@@ -75,7 +72,7 @@ class FemurDesign(_Strict):
     flexion_axis_z_mm: float | None = Field(None, ge=-50.0, le=200.0)
 
 
-class DovetailLock(_Strict):
+class DovetailLock(Section):
     """AMK-type lock: two undercut AP rails (medial, lateral) and a central pin."""
 
     kind: Literal["dovetail"] = "dovetail"
@@ -97,7 +94,7 @@ class DovetailLock(_Strict):
     rail_clearance_mm: float = Field(0.0, ge=0.0, le=0.5)
 
 
-class PfcRimLock(_Strict):
+class PfcRimLock(Section):
     """PFC-type full peripheral lock: a backside step engaging the tray's peripheral rim."""
 
     kind: Literal["pfc_rim"] = "pfc_rim"
@@ -110,14 +107,14 @@ class PfcRimLock(_Strict):
 LockDesign = Annotated[DovetailLock | PfcRimLock, Field(discriminator="kind")]
 
 
-class TrayDesign(_Strict):
+class TrayDesign(Section):
     """Rigid tibial tray (backside plane z = 0 plus the lock faces)."""
 
     tray_ml_width_mm: float = Field(71.0, gt=30.0, le=120.0)
     tray_ap_depth_mm: float = Field(46.0, gt=20.0, le=90.0)
 
 
-class MeshDesign(_Strict):
+class MeshDesign(Section):
     level: Literal["low", "medium", "high"] = "medium"
     #: element size on the articular, backside and lock surfaces; default from ``level``
     size_contact_mm: float | None = Field(None, gt=0.1, le=5.0)
@@ -131,11 +128,11 @@ class MeshDesign(_Strict):
     @model_validator(mode="after")
     def _derive_size(self):
         if self.size_contact_mm is None:
-            self.size_contact_mm = MESH_LEVEL_SIZE_MM[self.level]
+            object.__setattr__(self, "size_contact_mm", MESH_LEVEL_SIZE_MM[self.level])
         return self
 
 
-class CadSection(_Strict):
+class CadSection(Section):
     """Optional user CAD (docs/cad.md): STEP insert, STL/STEP femoral component and tray.
 
     Each path must name an existing file; relative paths are resolved against
@@ -166,7 +163,7 @@ class CadSection(_Strict):
         return str(p.resolve())
 
 
-class KneeDesign(_Strict):
+class KneeDesign(Section):
     """The whole design file."""
 
     name: str = "knee"
@@ -375,16 +372,8 @@ def load_design(path: str | Path) -> KneeDesign:
         data = tomllib.loads(path.read_text())
     except (OSError, tomllib.TOMLDecodeError) as exc:
         raise TkrwearError(f"{path}: cannot read design: {exc}") from None
+    data.pop("kind", None)
     try:
         return KneeDesign.model_validate(data)
     except ValidationError as exc:
-        raise TkrwearError(f"{path}: {one_line_error(exc)}") from None
-
-
-def one_line_error(exc: ValidationError) -> str:
-    """First pydantic error as ``field.path: message`` on one line."""
-    err = exc.errors()[0]
-    loc = ".".join(str(p) for p in err.get("loc", ()))
-    msg = str(err.get("msg", "")).removeprefix("Value error, ")
-    text = f"{loc}: {msg}" if loc else msg
-    return " ".join(text.split())
+        raise format_validation_error(exc, str(path)) from None

@@ -9,10 +9,11 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
 from tkrwear_cli.config.design import KneeDesign
-from tkrwear_cli.config.schema import SolverSection, _Section
+from tkrwear_cli.config.base import Section
+from tkrwear_cli.config.schema import SolverSection
 
 #: sections of a knee config that define the mesh
 KNEE_MESH_SECTIONS = ("insert", "femur", "lock", "tray", "mesh", "name", "cad")
@@ -21,7 +22,7 @@ KNEE_MESH_SECTIONS = ("insert", "femur", "lock", "tray", "mesh", "name", "cad")
 TRAY_FRICTION = {"cocr_polished": 0.04, "ti_grit_blasted": 0.5}
 
 
-class KneeMaterialSection(_Section):
+class KneeMaterialSection(Section):
     name: Literal[
         "j2", "linear_elastic", "viscoelastic",
         "rigid_halloran", "rigid_j2rb", "rigid_hybrid", "rigid_linear_ef",
@@ -32,7 +33,7 @@ class KneeMaterialSection(_Section):
         return self.name.startswith("rigid_")
 
 
-class GaitSection(_Section):
+class GaitSection(Section):
     """The gait cycle that drives the knee (see docs/loading.md)."""
 
     waveform: Literal["iso14243_3", "iso14243_1"] = "iso14243_3"
@@ -50,7 +51,7 @@ class GaitSection(_Section):
     ap_displacement_scale: float = Field(1.0, ge=0, le=5, description="test condition: AP displacement x factor")
 
 
-class KneeContactSection(_Section):
+class KneeContactSection(Section):
     articular_friction: float = Field(0.04, ge=0, le=1, description="CoCr femur on PE")
     tray_finish: Literal["cocr_polished", "ti_grit_blasted"] = "cocr_polished"
     penalty_factor: float = Field(30.0, gt=0, le=1e4, description="k_n = factor * E / h_contact")
@@ -61,7 +62,7 @@ class KneeContactSection(_Section):
         return TRAY_FRICTION[self.tray_finish]
 
 
-class WearSection(_Section):
+class WearSection(Section):
     law: Literal["energy_mo", "archard", "kang", "abdelgaied", "turell"] = "energy_mo"
     update_mc: float = Field(0.25, gt=0, le=10, description="geometry update interval, million cycles")
     total_mc: float = Field(5.0, gt=0, le=50, description="simulated duration, million cycles (beyond the "
@@ -81,7 +82,9 @@ class WearSection(_Section):
 
 
 class KneeRunConfig(KneeDesign):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    """The whole run configuration of a knee job (a design plus the solve and wear sections)."""
+
+    kind: Literal["knee"] = "knee"
 
     material: KneeMaterialSection = KneeMaterialSection()
     gait: GaitSection = GaitSection()

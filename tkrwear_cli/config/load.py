@@ -52,16 +52,29 @@ def read_toml(path: str | Path) -> dict:
         raise TkrwearError(f"{path}: not valid TOML ({e})") from None
 
 
+KINDS = ("benchmark", "knee")
+
+
 def config_kind(data: dict) -> str:
-    """``benchmark`` for a file with a ``[geometry]`` section, ``knee`` for a design file."""
-    return "benchmark" if "geometry" in data else "knee"
+    """The ``kind`` a file states, else ``benchmark`` for one with a ``[geometry]`` section and
+    ``knee`` for a design file (the only place the kind is inferred)."""
+    kind = data.get("kind")
+    if kind is None:
+        return "benchmark" if "geometry" in data else "knee"
+    if kind not in KINDS:
+        raise TkrwearError(f"field 'kind' is {kind!r}; expected one of {', '.join(KINDS)}")
+    return kind
 
 
 def validate(data: dict, source: str):
     """Validate a benchmark (``RunConfig``) or knee (``KneeRunConfig``) configuration."""
     from tkrwear_cli.config.knee import KneeRunConfig
 
-    model = RunConfig if config_kind(data) == "benchmark" else KneeRunConfig
+    try:
+        kind = config_kind(data)
+    except TkrwearError as e:
+        raise TkrwearError(f"{source}: {e}") from None
+    model = RunConfig if kind == "benchmark" else KneeRunConfig
     try:
         return model.model_validate(data)
     except ValidationError as e:

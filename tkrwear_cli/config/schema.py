@@ -9,20 +9,16 @@ from __future__ import annotations
 import math
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
-from tkrwear_cli.errors import TkrwearError
-
-
-class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+from tkrwear_cli.config.base import Section, format_validation_error  # noqa: F401 (re-exported)
 
 
-class RunSection(_Section):
+class RunSection(Section):
     name: str = Field("run", description="free label written into every summary")
 
 
-class BenchmarkGeometry(_Section):
+class BenchmarkGeometry(Section):
     """A deformable PE part for the benchmark scenarios (seed 3.2.3, Table 8, Hertz).
 
     ``block``: a rectangular block, top face z = 0 touched by the indenter;
@@ -52,7 +48,7 @@ class BenchmarkGeometry(_Section):
         return self
 
 
-class IndenterSection(_Section):
+class IndenterSection(Section):
     """Rigid sphere pressed down the -z axis onto the part, optionally slid along +x."""
 
     radius_mm: float = Field(35.0, gt=0, le=1000)
@@ -60,7 +56,7 @@ class IndenterSection(_Section):
     slide_steps: int = Field(0, ge=0, le=1000)
 
 
-class LoadingSection(_Section):
+class LoadingSection(Section):
     """Force-controlled loading: each entry of ``loads_n`` is reached in ``ramp_steps``."""
 
     loads_n: list[float] = Field([225.0, 665.0], min_length=1)
@@ -76,7 +72,7 @@ class LoadingSection(_Section):
         return self
 
 
-class MaterialSection(_Section):
+class MaterialSection(Section):
     """Material by name: deformable (FE) or rigid-body (pressure-overclosure) models."""
 
     name: Literal[
@@ -91,7 +87,7 @@ class MaterialSection(_Section):
         return self.name.startswith("rigid_")
 
 
-class ContactSection(_Section):
+class ContactSection(Section):
     method: Literal["penalty"] = "penalty"
     penalty_factor: float = Field(30.0, gt=0, le=1e4, description="k_n = factor * E / h_contact (N/mm^3)")
     friction_coefficient: float = Field(0.0, ge=0, le=2)
@@ -101,7 +97,7 @@ class ContactSection(_Section):
     quadrature_degree: int = Field(4, ge=1, le=10)
 
 
-class MeshSection(_Section):
+class MeshSection(Section):
     size_contact_mm: float = Field(0.5, gt=0, le=100, description="element size under the contact")
     size_far_mm: float = Field(5.0, gt=0, le=200, description="element size away from it")
     refine_radius_mm: float = Field(5.0, gt=0, le=200, description="radius of the fine zone")
@@ -111,7 +107,7 @@ class MeshSection(_Section):
     )
 
 
-class SolverSection(_Section):
+class SolverSection(Section):
     max_newton_iterations: int = Field(
         60, ge=1, le=500, description="Newton iterations per (sub)step; a free-ML knee step counts those "
         "of all its ML search evaluations")
@@ -126,9 +122,10 @@ class SolverSection(_Section):
     line_search: Literal["bt", "basic", "l2"] = "bt"
 
 
-class RunConfig(_Section):
+class RunConfig(Section):
     """The whole run configuration of a benchmark job."""
 
+    kind: Literal["benchmark"] = "benchmark"
     run: RunSection = RunSection()
     geometry: BenchmarkGeometry
     indenter: IndenterSection = IndenterSection()
@@ -156,17 +153,3 @@ class RunConfig(_Section):
 
 #: sections that define the mesh; a change to them invalidates the mesh stage
 MESH_SECTIONS = ("geometry", "mesh")
-
-
-def format_validation_error(err, source: str) -> TkrwearError:
-    """Turn a pydantic ``ValidationError`` into one line naming the file and field."""
-    first = err.errors()[0]
-    loc = ".".join(str(p) for p in first["loc"]) or "(root)"
-    msg = first["msg"].removeprefix("Value error, ")
-    if first["type"] == "extra_forbidden":
-        return TkrwearError(f"{source}: unknown key '{loc}'; expected one of the documented keys")
-    if first["type"] == "missing":
-        return TkrwearError(f"{source}: missing required key '{loc}'")
-    got = first.get("input")
-    got_s = "" if isinstance(got, dict) else f"; got {got!r}"
-    return TkrwearError(f"{source}: field '{loc}': {msg}{got_s}")

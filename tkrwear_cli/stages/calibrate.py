@@ -225,7 +225,7 @@ def _knee_inputs(run_dir, data, overrides):
     man = read_manifest(run_dir, "mesh")
     sim_man = read_manifest(run_dir, "simulate")
     cfg = upstream_config(run_dir, overrides)
-    if hasattr(cfg, "geometry"):
+    if cfg.kind == "benchmark":
         raise TkrwearError(f"{run_dir}: calibrate --measured needs a knee run (a design config), not a benchmark part")
     fields_path = run_dir / "simulate" / "fields_articular.npz"
     if not fields_path.is_file():
@@ -370,7 +370,7 @@ def _run_pin(run_dir, data, overrides, progress):
 
         man = read_manifest(run_dir, "mesh")
         cfg = effective_config(run_dir, overrides)
-        if not hasattr(cfg, "geometry"):
+        if cfg.kind == "knee":
             base = replace(base, mu=cfg.contact.articular_friction)
         config = {**config_to_dict(cfg), "overrides": list(overrides)}
         inputs = input_records(run_dir, man, [CONFIG_FILE])

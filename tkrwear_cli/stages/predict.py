@@ -66,7 +66,7 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
     man = read_manifest(run_dir, "mesh")
     sim_man = read_manifest(run_dir, "simulate")
     cfg = upstream_config(run_dir, overrides or [])
-    if hasattr(cfg, "geometry"):
+    if cfg.kind == "benchmark":
         raise TkrwearError(f"{run_dir}: predict needs a knee run (a design config), not a benchmark part")
     if measured_csv is not None and not Path(measured_csv).is_file():
         raise TkrwearError(f"{measured_csv}: measured-data file not found")

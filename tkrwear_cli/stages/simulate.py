@@ -32,7 +32,9 @@ def effective_config(run_dir: Path, overrides: list[str]):
     snap = json.loads((run_dir / "mesh" / CONFIG_FILE).read_text())
     from tkrwear_cli.config.knee import KNEE_MESH_SECTIONS
 
-    guarded = MESH_SECTIONS if "geometry" in snap else KNEE_MESH_SECTIONS
+    from tkrwear_cli.config.load import config_kind
+
+    guarded = MESH_SECTIONS if config_kind(snap) == "benchmark" else KNEE_MESH_SECTIONS
     for item in overrides or []:
         section = item.split("=", 1)[0].split(".")[0].strip()
         if section in guarded:
@@ -86,7 +88,7 @@ def run_simulate(run_dir: Path, overrides: list[str] | None = None, progress=pri
     run_dir = Path(run_dir)
     man = read_manifest(run_dir, "mesh")
     cfg = effective_config(run_dir, overrides or [])
-    if not hasattr(cfg, "geometry"):
+    if cfg.kind == "knee":
         return _run_knee_stage(run_dir, man, cfg, overrides or [], progress)
     say = progress if comm.rank == 0 else (lambda *_: None)
     tmp = stage_tmp(run_dir, "simulate") if comm.rank == 0 else run_dir / ".simulate.tmp"
