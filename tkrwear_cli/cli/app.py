@@ -10,12 +10,37 @@ import typer
 
 from tkrwear_cli.errors import TkrwearError
 
-app = typer.Typer(add_completion=False, pretty_exceptions_enable=False, no_args_is_help=True, help=(
-    "tkrwear: finite-element prediction of articular and backside UHMWPE wear of modular total "
-    "knee replacements. Stages share one run directory: mesh -> simulate -> identify-k -> predict."))
+app = typer.Typer(add_completion=False, pretty_exceptions_enable=False, no_args_is_help=True)
 
 RUN = typer.Option(..., "--run", help="run directory shared by the stages")
-SET = typer.Option(None, "--set", help="override a config value: section.key=value (repeatable)")
+SET = typer.Option(None, "--set", help="override a config value: section.key=value (repeatable; "
+                   "`tkrwear config keys` lists them)")
+PARAMS = typer.Option(None, "--params", help="a [wear.params.<law>] / [wear.effects.<name>] fragment, as "
+                      "calibrate/params.toml and diagnose/effects.toml (repeatable; applied before --set)")
+
+
+def _version(value: bool):
+    if value:
+        from tkrwear_cli import __version__
+
+        typer.echo(f"tkrwear {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                       help="print the version and exit")):
+    """tkrwear: FE prediction of articular and backside UHMWPE wear of modular total knee replacements.
+
+    Stages share one run directory: mesh -> simulate -> identify-k -> predict -> diagnose
+    (plus synth and calibrate; `tkrwear config keys` lists the settings).
+    """
+
+
+def _with_params(params, set_) -> list[str]:
+    from tkrwear_cli.config.load import params_overrides
+
+    return params_overrides(params or []) + list(set_ or [])
 
 
 @app.command()
@@ -45,19 +70,21 @@ def identify_k(run: Path = RUN,
                implant: str = typer.Option("all", "--implant", help="N, mean or all"),
                jobs: Optional[int] = typer.Option(None, "--jobs", help="worker processes for the implants "
                                                   "(default: one per available core)"),
-               set_: Optional[list[str]] = SET):
+               set_: Optional[list[str]] = SET, params: Optional[list[Path]] = PARAMS):
     """Archard factors k_A, k_B per implant and interval, iterated with the geometry update (seed Fig. 20)."""
     from tkrwear_cli.stages.identify_k import run_identify_k
 
-    run_identify_k(run, measured, implant, set_ or [], jobs=jobs)
+    run_identify_k(run, measured, implant, _with_params(params, set_), jobs=jobs)
 
 
 @app.command()
 def predict(run: Path = RUN,
             measured: Optional[Path] = typer.Option(None, "--measured", help="compare with measured intervals"),
-            set_: Optional[list[str]] = SET):
+            set_: Optional[list[str]] = SET, params: Optional[list[Path]] = PARAMS):
     """Wear (wear.law, default energy_mo) and creep with geometry updates; predicted interval volumes."""
     from tkrwear_cli.stages.predict import run_predict
+
+    set_ = _with_params(params, set_)
 
     run_predict(run, measured, set_ or [])
 
@@ -103,7 +130,7 @@ def calibrate(run: Path = RUN,
               pin_on_disk: Optional[Path] = typer.Option(None, "--pin-on-disk", help="pin-on-disk volumes CSV "
                                                          "(docs/calibrate.md; needs a '# source:' line)"),
               law: str = typer.Option("energy_mo", "--law", help="energy_mo (r_w_mm, m_mc_n_per_mm) or kang (eq. 5)"),
-              set_: Optional[list[str]] = SET):
+              set_: Optional[list[str]] = SET, params: Optional[list[Path]] = PARAMS):
     """Fit energy_mo r_w_mm and m_mc_n_per_mm (or Kang's coefficients) to MEASURED or PIN-ON-DISK data.
 
     Writes RUN/calibrate/ (params.toml with a wear.params.<law> table, fit.csv, summary.json,
@@ -111,7 +138,44 @@ def calibrate(run: Path = RUN,
     """
     from tkrwear_cli.stages.calibrate import run_calibrate
 
-    run_calibrate(run, measured, pin_on_disk, set_ or [], law=law)
+    run_calibrate(run, measured, pin_on_disk, _with_params(params, set_), law=law)
+
+
+config_app = typer.Typer(no_args_is_help=True, help="the settings: every key, its value, unit, range and default")
+app.add_typer(config_app, name="config")
+
+
+@config_app.command("keys")
+def config_keys(kind: str = typer.Option("knee", "--kind", help="knee (design files) or benchmark")):
+    """List every key `--set` accepts, with type, default, range, unit and description."""
+    from tkrwear_cli.config.describe import keys
+    from tkrwear_cli.config.knee import KneeRunConfig
+    from tkrwear_cli.config.schema import RunConfig
+
+    if kind not in ("knee", "benchmark"):
+        raise TkrwearError(f"--kind {kind!r}: expected knee or benchmark")
+    _print_keys(keys(KneeRunConfig if kind == "knee" else RunConfig), with_value=False)
+
+
+@config_app.command("show")
+def config_show(config: Path = typer.Argument(..., help="run configuration (TOML)"), set_: Optional[list[str]] = SET,
+                params: Optional[list[Path]] = PARAMS):
+    """Print the whole effective config of CONFIG (with --params and --set): every key and its value."""
+    from tkrwear_cli.config.describe import show
+    from tkrwear_cli.config.load import load_config
+
+    _print_keys(show(load_config(config, _with_params(params, set_))), with_value=True)
+
+
+def _print_keys(rows, with_value: bool) -> None:
+    import json
+
+    for r in rows:
+        variant = f" [{r['section_variant']}]" if r.get("section_variant") else ""
+        val = f" = {json.dumps(r['value'])}" if with_value else ""
+        meta = ", ".join(x for x in (r["type"], f"default {json.dumps(r['default'])}", r["range"],
+                                     r["unit"] and f"unit {r['unit']}") if x)
+        typer.echo(f"{r['key']}{variant}{val}    ({meta}){'  ' + r['description'] if r['description'] else ''}")
 
 
 def main() -> None:

@@ -88,3 +88,32 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> RunConf
 
 def config_to_dict(cfg) -> dict:
     return json.loads(cfg.model_dump_json())
+
+
+#: the tables a ``--params`` fragment may hold (what calibrate and diagnose write)
+PARAMS_TABLES = ("params", "effects")
+
+
+def params_overrides(paths) -> list[str]:
+    """``--set`` items equivalent to ``--params`` fragments (``[wear.params.<law>]`` and
+    ``[wear.effects.<name>]`` tables, as ``calibrate/params.toml`` and ``diagnose/effects.toml``).
+
+    Raises
+    ------
+    TkrwearError
+        A file that is missing or not TOML, or that holds anything but those tables.
+    """
+    out = []
+    for path in paths or []:
+        data = read_toml(path)
+        extra = [k for k in data if k != "wear"] + [f"wear.{k}" for k in data.get("wear", {}) if k not in PARAMS_TABLES]
+        if extra:
+            raise TkrwearError(f"{path}: key '{extra[0]}': a --params file holds only [wear.params.<law>] and "
+                               f"[wear.effects.<name>] tables")
+        for table in PARAMS_TABLES:
+            for name, values in data.get("wear", {}).get(table, {}).items():
+                if not isinstance(values, dict):
+                    raise TkrwearError(f"{path}: key 'wear.{table}.{name}': expected a table")
+                for key, value in values.items():
+                    out.append(f"wear.{table}.{name}.{key}={json.dumps(value)}")
+    return out
