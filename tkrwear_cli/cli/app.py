@@ -9,6 +9,7 @@ from typing import Optional
 import typer
 
 from tkrwear_cli.errors import TkrwearError
+from tkrwear_cli.stages.common import run_lock
 
 app = typer.Typer(add_completion=False, pretty_exceptions_enable=False, no_args_is_help=True)
 
@@ -49,7 +50,8 @@ def mesh(config: Path = typer.Argument(..., help="run configuration (TOML)"), ru
     """Validate CONFIG and build the part mesh into RUN/mesh/ (msh, XDMF, summary, manifest)."""
     from tkrwear_cli.stages.mesh import run_mesh
 
-    run_mesh(config, run, set_ or [])
+    with run_lock(run, "mesh"):
+        run_mesh(config, run, set_ or [])
 
 
 @app.command()
@@ -61,7 +63,8 @@ def simulate(run: Path = RUN, set_: Optional[list[str]] = SET):
     """
     from tkrwear_cli.stages.simulate import run_simulate
 
-    run_simulate(run, set_ or [])
+    with run_lock(run, "simulate"):
+        run_simulate(run, set_ or [])
 
 
 @app.command("identify-k")
@@ -74,7 +77,8 @@ def identify_k(run: Path = RUN,
     """Archard factors k_A, k_B per implant and interval, iterated with the geometry update (seed Fig. 20)."""
     from tkrwear_cli.stages.identify_k import run_identify_k
 
-    run_identify_k(run, measured, implant, _with_params(params, set_), jobs=jobs)
+    with run_lock(run, "identify-k"):
+        run_identify_k(run, measured, implant, _with_params(params, set_), jobs=jobs)
 
 
 @app.command()
@@ -86,7 +90,8 @@ def predict(run: Path = RUN,
 
     set_ = _with_params(params, set_)
 
-    run_predict(run, measured, set_ or [])
+    with run_lock(run, "predict"):
+        run_predict(run, measured, set_ or [])
 
 
 @app.command()
@@ -105,7 +110,8 @@ def diagnose(run: Path = RUN,
     """
     from tkrwear_cli.stages.diagnose import run_diagnose_stage
 
-    run_diagnose_stage(run, measured, effect, suggest=suggest, n_boot=n_boot)
+    with run_lock(run, "diagnose"):
+        run_diagnose_stage(run, measured, effect, suggest=suggest, n_boot=n_boot)
 
 
 @app.command()
@@ -138,7 +144,8 @@ def calibrate(run: Path = RUN,
     """
     from tkrwear_cli.stages.calibrate import run_calibrate
 
-    run_calibrate(run, measured, pin_on_disk, _with_params(params, set_), law=law)
+    with run_lock(run, "calibrate"):
+        run_calibrate(run, measured, pin_on_disk, _with_params(params, set_), law=law)
 
 
 config_app = typer.Typer(no_args_is_help=True, help="the settings: every key, its value, unit, range and default")

@@ -23,6 +23,15 @@ from tkrwear_cli.io.atomic import write_json
 
 MANIFEST = "manifest.json"
 SUMMARY = "summary.json"
+LOCK = ".tkrwear.lock"
+
+#: run directory -> {stage: sha256 of its manifest} of the upstream manifests this process read
+_READ: dict = {}
+#: the stages each stage may read (its possible upstream): only those enter its lineage
+UPSTREAM_OF = {
+    "mesh": (), "simulate": ("mesh",), "identify-k": ("mesh", "simulate"), "calibrate": ("mesh", "simulate"),
+    "predict": ("mesh", "simulate", "identify-k"), "diagnose": ("mesh", "simulate", "identify-k", "predict"),
+}
 
 
 def sha256(path: Path) -> str:
@@ -97,7 +106,7 @@ def publish(run_dir: Path, stage: str, tmp: Path) -> Path:
 
 
 def write_manifest(stage_dir: Path, stage: str, inputs: list[dict], config: dict, run_dir: Path,
-                   final_dir: Path | None = None) -> None:
+                   final_dir: Path | None = None, external_files: list[dict] | None = None) -> None:
     """Write the lock-style manifest: inputs, outputs (every file in the stage folder), config.
 
     Output paths are recorded relative to the run directory as they will be after
@@ -110,14 +119,23 @@ def write_manifest(stage_dir: Path, stage: str, inputs: list[dict], config: dict
             rec = {"path": str((final_dir / p.relative_to(stage_dir)).relative_to(run_dir)),
                    "sha256": sha256(p), "bytes": p.stat().st_size}
             outputs.append(rec)
+    upstream = {k: v for k, v in _READ.get(str(Path(run_dir).resolve()), {}).items()
+                if k in UPSTREAM_OF.get(stage, ())}
     write_json(stage_dir / MANIFEST, {
         "stage": stage, "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "inputs": inputs, "outputs": outputs, "config": config, "versions": versions(),
+        "upstream": upstream, "external_files": external_files or [],
     })
 
 
 def read_manifest(run_dir: Path, stage: str) -> dict:
-    """Read ``DIR/<stage>/manifest.json`` and verify every output hash it lists."""
+    """Read ``DIR/<stage>/manifest.json``, verify every output hash it lists and its lineage.
+
+    Lineage: the manifest records the hashes of the upstream manifests its stage read
+    (``upstream``); an upstream stage re-run since (its manifest changed or is gone) makes this
+    stage stale, refused with one line naming both stages and what to re-run. The manifest's own
+    hash is remembered, so that the stage now running records it as its upstream.
+    """
     path = run_dir / stage / MANIFEST
     if not path.is_file():
         raise TkrwearError(f"{path}: missing; run `tkrwear {stage}` on this run directory first")
@@ -132,6 +150,12 @@ def read_manifest(run_dir: Path, stage: str) -> dict:
         if sha256(f) != rec["sha256"]:
             raise TkrwearError(f"{f}: hash does not match {path}; the file changed since `tkrwear {stage}` "
                                f"wrote it: rerun that stage")
+    for up, digest in (man.get("upstream") or {}).items():
+        up_path = run_dir / up / MANIFEST
+        if not up_path.is_file() or sha256(up_path) != digest:
+            raise TkrwearError(f"{run_dir / stage}: stale: `tkrwear {up}` was re-run (or removed) after `tkrwear {stage}` "
+                               f"read it; rerun `tkrwear {stage}` (and the stages after it)")
+    _READ.setdefault(str(Path(run_dir).resolve()), {})[stage] = sha256(path)
     return man
 
 
@@ -139,3 +163,72 @@ def input_records(run_dir: Path, man: dict, names: list[str]) -> list[dict]:
     """The upstream manifest's records of the files this stage reads."""
     recs = [r for r in man["outputs"] if Path(r["path"]).name in names]
     return recs
+
+
+def _rank() -> int:
+    """This process's MPI rank from the launcher's environment (0 outside MPI)."""
+    for k in ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "PMIX_RANK"):
+        if os.environ.get(k, "").isdigit():
+            return int(os.environ[k])
+    return 0
+
+
+@contextmanager
+def run_lock(run_dir: Path, stage: str):
+    """One writer per run directory: an advisory ``fcntl`` lock on ``DIR/.tkrwear.lock`` for the stage.
+
+    A second process gets one line naming the holder's PID and stage. The lock dies with its
+    process, so a killed stage leaves no stale lock. Under MPI only rank 0 takes it. A directory
+    that does not exist yet (the mesh stage creates it) is created.
+    """
+    import fcntl
+
+    run_dir = Path(run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise TkrwearError(f"--run {run_dir}: is a file; expected a run directory")
+    if _rank() != 0 or not run_dir.exists():  # a new run directory: the mesh stage creates it
+        yield
+        return
+    try:
+        fd = os.open(run_dir / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as e:
+        raise TkrwearError(f"--run {run_dir}: cannot write there ({e.strerror})") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
+            raise TkrwearError(f"{run_dir}: in use by {holder}; wait for it to finish (one stage per run "
+                               f"directory at a time)") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"pid {os.getpid()} (tkrwear {stage})".encode(), 0)
+        yield
+    finally:
+        os.close(fd)
+
+
+#: config keys naming files that shape a result; the mesh stage hashes them, later stages check
+EXTERNAL_FILE_KEYS = (("gait", "csv_path"), ("cad", "insert_step"), ("cad", "femur_mesh"), ("cad", "tray_mesh"))
+
+
+def external_file_records(snapshot: dict) -> list[dict]:
+    """``{key, path, sha256}`` of every file the config names (waveform CSV, CAD)."""
+    out = []
+    for sec, key in EXTERNAL_FILE_KEYS:
+        path = (snapshot.get(sec) or {}).get(key)
+        if path:
+            p = Path(path)
+            if not p.is_file():
+                raise TkrwearError(f"{sec}.{key} = {path!r}: file not found")
+            out.append({"key": f"{sec}.{key}", "path": str(p), "sha256": sha256(p)})
+    return out
+
+
+def check_external_files(run_dir: Path) -> None:
+    """Refuse when a file the mesh stage hashed (waveform CSV, CAD) changed or is gone since."""
+    man = json.loads((Path(run_dir) / "mesh" / MANIFEST).read_text())
+    for rec in man.get("external_files", []):
+        p = Path(rec["path"])
+        if not p.is_file() or sha256(p) != rec["sha256"]:
+            raise TkrwearError(f"{p}: {rec['key']} changed (or is gone) since `tkrwear mesh` hashed it; rerun "
+                               f"`tkrwear mesh` on {run_dir}")

@@ -8,7 +8,7 @@ from pathlib import Path
 from tkrwear_cli.config.load import apply_overrides, config_kind, config_to_dict, read_toml, validate
 from tkrwear_cli.io.atomic import write_json
 from tkrwear_cli.io.meshfiles import read_mesh
-from tkrwear_cli.stages.common import SUMMARY, building, file_record, write_manifest
+from tkrwear_cli.stages.common import SUMMARY, building, external_file_records, file_record, write_manifest
 
 MESH_FILE = "part.msh"
 CONFIG_FILE = "config.json"
@@ -31,7 +31,8 @@ def run_mesh(config_path: Path, run_dir: Path, overrides: list[str] | None = Non
         write_json(tmp / SUMMARY, summary)
         inputs = [{"path": str(config_path), "sha256": file_record(config_path, config_path.parent)["sha256"],
                    "overrides": list(overrides or [])}]
-        write_manifest(tmp, "mesh", inputs, snapshot, run_dir, final_dir=run_dir / "mesh")
+        write_manifest(tmp, "mesh", inputs, snapshot, run_dir, final_dir=run_dir / "mesh",
+                       external_files=external_file_records(snapshot))
     progress(f"mesh: {summary['nodes']} nodes, {summary['tetrahedra']} tetrahedra, "
              f"min quality {summary['quality_min_sicn']:.3f} -> {run_dir / 'mesh'}")
     return summary

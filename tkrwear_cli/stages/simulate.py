@@ -20,7 +20,7 @@ from tkrwear_cli.config.schema import MESH_SECTIONS, RunConfig
 from tkrwear_cli.errors import ConvergenceError, TkrwearError
 from tkrwear_cli.io.atomic import write_json
 from tkrwear_cli.stages.common import (
-    SUMMARY, building, input_records, publish, read_manifest, stage_tmp, write_manifest,
+    SUMMARY, building, check_external_files, input_records, publish, read_manifest, stage_tmp, write_manifest,
 )
 from tkrwear_cli.stages.mesh import CONFIG_FILE, MESH_FILE
 
@@ -29,6 +29,7 @@ FIELD_ARRAYS = ("pressure_mpa", "slip_mm", "shear_traction_mpa", "displacement_m
 
 def effective_config(run_dir: Path, overrides: list[str]):
     """The mesh stage's configuration snapshot with simulate-time overrides applied."""
+    check_external_files(run_dir)
     snap = json.loads((run_dir / "mesh" / CONFIG_FILE).read_text())
     from tkrwear_cli.config.knee import KNEE_MESH_SECTIONS
 
@@ -57,6 +58,7 @@ def upstream_config(run_dir: Path, overrides: list[str], stage: str = "simulate"
     """
     from tkrwear_cli.config.load import parse_override
 
+    check_external_files(run_dir)
     path = Path(run_dir) / stage / "manifest.json"
     snap = dict(json.loads(path.read_text()).get("config", {}))
     snap.pop("overrides", None)
