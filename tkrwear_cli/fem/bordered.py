@@ -104,7 +104,8 @@ class BorderedNewton:
         fpetsc.assemble_vector(vec, form)
         vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
 
-    def _scalar(self, form) -> float:
+    def scalar(self, form) -> float:
+        """The assembled scalar ``form`` summed over all ranks."""
         return self.comm.allreduce(fem.assemble_scalar(form), MPI.SUM)
 
     def residuals(self, targets) -> tuple[float, np.ndarray]:
@@ -112,11 +113,12 @@ class BorderedNewton:
         t0 = time.perf_counter()
         self.hook()
         self._vec(self.b, self.R)
-        g = np.array([self._scalar(f) for f in self.G]) - np.asarray(targets, float)
+        g = np.array([self.scalar(f) for f in self.G]) - np.asarray(targets, float)
         self.timing["residual"] += time.perf_counter() - t0
         return self.b.norm(), g
 
-    def _merit(self, rn, g, mask=None):
+    def merit(self, rn, g, mask=None) -> float:
+        """The merit ``|R|^2 + sum_i (w_i (G_i - g_i))^2`` of residuals (|R|, G - g); ``mask`` drops equations."""
         w = self.weights if mask is None else self.weights * mask
         return rn**2 + float(np.sum((w * g) ** 2))
 
@@ -145,7 +147,7 @@ class BorderedNewton:
         act = np.flatnonzero(mask)
         self.last_tangent = None
         rn, g = self.residuals(targets)
-        merits = [self._merit(rn, g, mask)]
+        merits = [self.merit(rn, g, mask)]
         if not (np.isfinite(rn) and np.all(np.isfinite(g))):
             return BorderedResult(False, 0, rn, tuple(g), "non-finite residual at start")
         for it in range(1, max_it + 1):
@@ -160,7 +162,7 @@ class BorderedNewton:
                 self._vec(v, f)
             for v, f in zip(self.vC, self.C):
                 self._vec(v, f)
-            D = np.array([[0.0 if f is None else self._scalar(f) for f in row] for row in self.D])
+            D = np.array([[0.0 if f is None else self.scalar(f) for f in row] for row in self.D])
             # -- one factorisation, 1 + m back-solves
             t1 = time.perf_counter()
             self.timing["tangent"] += t1 - t0
@@ -211,7 +213,7 @@ class BorderedNewton:
                 applied = alpha
                 rn_t, g_t = self.residuals(targets)
                 ok = np.isfinite(rn_t) and np.all(np.isfinite(g_t))
-                m_t = self._merit(rn_t, g_t, mask) if ok else np.inf
+                m_t = self.merit(rn_t, g_t, mask) if ok else np.inf
                 if ok and (m_t <= (1 - 1e-4 * alpha) * ref or (free and k == 0 and m_t <= self.free_growth * ref)):
                     break
                 if k < self.max_backtracks:

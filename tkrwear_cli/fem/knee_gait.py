@@ -533,10 +533,10 @@ class KneeGaitModel:
         tol = np.array([1e-3, 2e-2, 1e-3])[:m] * F
         cap = np.array([0.05, 0.05, 0.1])[:m]
         for _ in range(max_it):
-            g = np.array([sol._scalar(f) for f in sol.G]) - tgt
+            g = np.array([sol.scalar(f) for f in sol.G]) - tgt
             if np.all(np.abs(g) <= tol):
                 return True
-            D = np.array([[sol._scalar(f) for f in row] for row in sol.D])
+            D = np.array([[sol.scalar(f) for f in row] for row in sol.D])
             live = np.abs(np.diag(D)) > 1e-9 * max(np.abs(D).max(initial=0.0), 1e-300)
             dp = np.zeros(m)
             if live.all():
@@ -598,7 +598,7 @@ class KneeGaitModel:
         if (self.cfg.solver.prefer_cycle_predictor and self.ml_free and self.hint_preferred
                 and step_len is not None and self.apply_hint(step_len)):
             rn, g = self.solver.residuals(self._targets(kin))
-            if np.isfinite(self.solver._merit(rn, g)):
+            if np.isfinite(self.solver.merit(rn, g)):
                 self.start_residuals = (rn, g)
                 return "cycle"
         cands = {}
@@ -618,7 +618,7 @@ class KneeGaitModel:
             for c, d in zip(self.c_par, dd):
                 c.value = d
             rn, g = self.solver.residuals(self._targets(kin))
-            m = self.solver._merit(rn, g)
+            m = self.solver.merit(rn, g)
             if np.isfinite(m) and m < best_m:
                 best, best_m = name, m
         ua, dd = cands[best or "geometric"]
