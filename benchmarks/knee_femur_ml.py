@@ -21,7 +21,7 @@ def main(size_mm: float, n_frames: int) -> None:
 
     from tkrwear_cli.config.design import load_design
     from tkrwear_cli.config.knee import KneeRunConfig
-    from tkrwear_cli.fem.knee_gait import run_knee_gait
+    from tkrwear_cli.fem.knee import run_knee_gait
     from tkrwear_cli.geometry.knee import build_insert
 
     d = load_design(ROOT / "configs/designs/amk_dovetail.toml").model_dump()

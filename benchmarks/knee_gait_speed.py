@@ -32,7 +32,7 @@ def worker(level: str, out: str) -> None:
     from mpi4py import MPI
 
     from tkrwear_cli.config.knee import KneeRunConfig
-    from tkrwear_cli.fem.knee_gait import run_knee_gait
+    from tkrwear_cli.fem.knee import run_knee_gait
 
     run = RUNS / f"knee_speed_{level}"
     cfg = KneeRunConfig.model_validate(json.loads((run / "mesh" / "config.json").read_text()))

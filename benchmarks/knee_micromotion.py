@@ -47,7 +47,7 @@ def run_case(material, finish, pin_c, rail_c, femur_ml="free", *, size_mm, desig
 
     from tkrwear_cli.config.design import load_design
     from tkrwear_cli.config.knee import KneeRunConfig
-    from tkrwear_cli.fem.knee_gait import run_knee_gait
+    from tkrwear_cli.fem.knee import run_knee_gait
     from tkrwear_cli.geometry.knee import build_insert
 
     d = load_design(ROOT / f"configs/designs/{design}.toml").model_dump()

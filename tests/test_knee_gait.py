@@ -1,4 +1,4 @@
-"""Deformable knee gait solver (tkrwear_cli/fem/knee_gait.py) on a coarse P1 insert mesh.
+"""Deformable knee gait solver (tkrwear_cli/fem/knee/) on a coarse P1 insert mesh.
 
 A short load-unload sequence with AP and IE motion (not the full ISO cycle, which takes a
 few minutes; see docs/knee_gait.md for its measured numbers). One module-scoped run per
@@ -13,7 +13,7 @@ import pytest
 import dolfinx_solver  # noqa: F401  (before dolfinx)
 from tkrwear_cli.config.design import load_design
 from tkrwear_cli.config.knee import KneeRunConfig
-from tkrwear_cli.fem.knee_gait import Kinematics, PosedCondyle, run_knee_gait
+from tkrwear_cli.fem.knee import Kinematics, PosedCondyle, run_knee_gait
 from tkrwear_cli.geometry.knee import build_insert
 from tkrwear_cli.geometry.rigid_parts import femoral_component
 
@@ -158,7 +158,7 @@ def test_cutback_recovers_with_history_revert(mesh):
 def test_rerun_resumes_from_checkpoint(mesh, tmp_path):
     """A stopped run keeps its converged frames in the checkpoint; the rerun continues after them
     and ends in the same state as a run that never stopped."""
-    from tkrwear_cli.fem.knee_gait import GaitCheckpoint
+    from tkrwear_cli.fem.knee import GaitCheckpoint
 
     frames = JUMP
     ck = GaitCheckpoint(tmp_path / "ck", key="test")
@@ -241,7 +241,7 @@ def test_ml_force_sensitivity_of_the_equilibrium_matches_a_finite_difference(mes
     equals the change of the ML force between two equilibria with the femur held 0.01 um apart (below the
     0.1 um friction regularisation, so that both sit on the same branch of the regularised Coulomb law;
     measured: -18186 against -18182 N/mm)."""
-    from tkrwear_cli.fem.knee_gait import KneeGaitModel
+    from tkrwear_cli.fem.knee import KneeGaitModel
 
     model = KneeGaitModel(_cfg(), mesh, prefix="tkw_ml_fd_")
     run_knee_gait(_cfg(), mesh, frames=FRAMES[:2], cycles=1, model=model)  # committed at 2000 N

@@ -37,7 +37,7 @@ def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict
         meta = dict(res.meta)
         meta.setdefault("backside", "none: the rigid-body fast path models the articular surface only")
         return {"articular": res.fields}, list(res.rows), {**meta, "wall_s": res.wall_s}
-    from tkrwear_cli.fem.knee_gait import run_knee_gait
+    from tkrwear_cli.fem.knee import run_knee_gait
 
     def report(rec):
         if progress and (rec.frame % progress_every == 0 or rec.frame == 1):

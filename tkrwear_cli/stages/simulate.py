@@ -266,7 +266,7 @@ def _gait_checkpoint(run_dir: Path, man: dict, cfg):
 
     from mpi4py import MPI
 
-    from tkrwear_cli.fem.knee_gait import GaitCheckpoint
+    from tkrwear_cli.fem.knee import GaitCheckpoint
 
     snap = config_to_dict(cfg)
     for sec, keys in RESUMABLE_CHANGES.items():

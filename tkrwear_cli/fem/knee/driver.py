@@ -1,0 +1,200 @@
+"""The gait run: seating, then gait cycles until the cumulative backside micromotion settles."""
+
+from __future__ import annotations
+
+import time
+import numpy as np
+from mpi4py import MPI
+
+from tkrwear_cli.config.knee import KneeRunConfig
+from tkrwear_cli.errors import ConvergenceError
+from tkrwear_cli.fem.knee.checkpoint import GaitCheckpoint
+from tkrwear_cli.fem.knee.kinematics import CHANNELS, Kinematics, gait_frames
+from tkrwear_cli.fem.knee.model import KneeGaitModel
+from tkrwear_cli.fem.knee.records import CycleSummary, FrameRecord, KneeGaitResult, _field_arrays
+from tkrwear_cli.loading.gait import iso14243_3
+
+
+def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cycles: int | None = None,
+                  progress=None, *, frames: list | None = None, seat_steps: int = 3, degree: int = 1,
+                  model: KneeGaitModel | None = None, checkpoint: GaitCheckpoint | None = None,
+                  warm_start: dict | None = None) -> KneeGaitResult:
+    """Seat the insert, then run gait cycles until the cumulative micromotion settles.
+
+    Parameters
+    ----------
+    cfg : knee run configuration (design + material, gait, contact, solver).
+    msh_path : insert mesh from ``build_insert``.
+    n_frames : frames per cycle (default ``cfg.gait.n_frames``).
+    cycles : fixed number of cycles; default: repeat (up to
+        ``cfg.gait.max_preconditioning_cycles``) until the peak cumulative backside
+        micromotion changes by less than ``cfg.gait.micromotion_tolerance`` between cycles.
+    progress : called with each ``FrameRecord``.
+    frames : optional explicit list of ``(percent, Kinematics)`` replacing the ISO cycle
+        (load-unload tests); the seating uses the first frame's kinematics at 0 % then.
+    seat_steps : pre-steps ramping the interference and the first frame's load.
+    checkpoint : a ``GaitCheckpoint``: the state after every converged frame is saved there,
+        and a run that finds a matching checkpoint continues after its last frame
+        (``result.resumed_from``); the seating is not repeated.
+    warm_start : another run's ``result.final_state`` on a mesh of the same topology (the same
+        insert after a geometry update): no seating; displacement, material history and
+        depths are carried over, the first cycle's frames are predicted from the last cycle's
+        increments, and preconditioning stops as soon as the peak cumulative micromotion is
+        within the tolerance of the last cycle before the update.
+    """
+    n_frames = n_frames or cfg.gait.n_frames
+    fr = frames if frames is not None else gait_frames(cfg, n_frames)
+    if frames is None:  # seat at the 0 % frame of the cycle
+        w0 = iso14243_3(n_frames).at(0.0)
+        kin0 = Kinematics(*(float(w0[c]) for c in CHANNELS))
+    else:  # seat at neutral kinematics with 10 % of the first frame's load
+        kin0 = Kinematics(0.0, fr[0][1].axial_force_n * 0.1, 0.0, 0.0)
+    model = model or KneeGaitModel(cfg, msh_path, degree=degree)
+    model.frame_dt_s = cfg.gait.cycle_time_s / n_frames
+    comm = model.comm
+    res = KneeGaitResult(dofs=model.dofs, k_n=model.k_n)
+    saved = checkpoint.load(comm) if checkpoint is not None else None
+    if saved is None and warm_start is not None:
+        saved = {"model": warm_start["model"], "records": [], "cycles": [], "seating": [], "cycle": 0,
+                 "cycle_state": None, "prev_peak": warm_start["prev_peak"], "prev_states": warm_start["prev_states"]}
+        res.warm_started = True
+    if saved is not None:
+        return _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved)
+    # -- seating: interference ramp and load ramp at the 0 % kinematics
+    model.kin = Kinematics(kin0.flexion_deg, 0.0, kin0.ap_displacement_mm, kin0.ie_rotation_deg)
+    model.commit(model.kin)
+    for k in range(1, seat_steps + 1):
+        t0 = time.perf_counter()
+        s = k / seat_steps
+        goal = Kinematics(kin0.flexion_deg, max(s, 0.05) * kin0.axial_force_n, kin0.ap_displacement_mm,
+                          kin0.ie_rotation_deg)
+        ok, nit, nsub, cuts, br, _ = model.advance(goal, ramp=s)
+        res.seating.append({"step": k, "ramp": s, "load_n": goal.axial_force_n, "converged": ok,
+                            "iterations": nit, "wall_s": time.perf_counter() - t0})
+        if not ok:
+            res.error = ConvergenceError(f"seating pre-step {k} (interference ramp {s:.2f}) did not converge: "
+                                         f"{br.reason}")
+            return res
+    model.c_ramp.value = 1.0
+    model._step_len = None  # the seating ramp is no trend for the gait frames
+    return _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, None)
+
+
+def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved):
+    """The gait cycles of ``run_knee_gait`` from the seated state or from a checkpoint."""
+    comm = model.comm
+    max_cycles = cycles or cfg.gait.max_preconditioning_cycles
+    prev_peak, prev_states, start_cycle, cs = None, None, 0, None
+    if saved is not None:
+        model.load_state(saved["model"])
+        res.records, res.cycles, res.seating = saved["records"], saved["cycles"], saved["seating"]
+        prev_peak, prev_states, start_cycle, cs = (saved["prev_peak"], saved["prev_states"], saved["cycle"],
+                                                   saved["cycle_state"])
+        if not res.warm_started:
+            res.resumed_from = {"cycle": start_cycle + 1, "frame": (cs or {}).get("next_frame", 0) + 1}
+        if cs is not None:  # this process's solver timers start at zero
+            cs["timing0"] = {k: 0.0 for k in model.solver.timing}
+
+    def save(cyc, cycle_state):
+        if checkpoint is not None:
+            checkpoint.save(comm, {"model": model.state_dict(), "records": res.records, "cycles": res.cycles,
+                                   "seating": res.seating, "prev_peak": prev_peak, "prev_states": prev_states,
+                                   "cycle": cyc, "cycle_state": cycle_state})
+
+    save(start_cycle, cs)
+    for cyc in range(start_cycle, max_cycles):
+        if cs is None:
+            model.start_cycle_reference()
+            cs = {"per_frame": [], "loads": [], "cum": None, "iterations": 0, "recs": [], "elapsed_s": 0.0,
+                  "states": [(model.u_old.x.array.copy(), list(model.par))], "next_frame": 0,
+                  "u_ref": model._u_ref, "timing0": dict(model.solver.timing)}
+        model._u_ref = cs["u_ref"]
+        per_frame, loads, recs, states = cs["per_frame"], cs["loads"], cs["recs"], cs["states"]
+        tc = time.perf_counter() - cs["elapsed_s"]
+        for i in range(cs["next_frame"], len(fr)):
+            pct, kin = fr[i]
+            t0 = time.perf_counter()
+            if prev_states is not None:
+                (u1, d1), (u0, d0) = prev_states[i + 1], prev_states[i]
+                model.hint = (u1 - u0, [a - b for a, b in zip(d1, d0)])
+                # a warm start's first cycle has the hints of another geometry: let the merit choose
+                model.hint_preferred = not (res.warm_started and cyc == 0)
+            kin_start, par_start = model.kin, list(model.par)
+            ua0 = model._sample(model.s_art, model.u_old)
+            ub0 = model._sample(model.s_back, model.u_old)
+            def measure(kin_start=kin_start, par_start=par_start, ua0=ua0, ub0=ub0):
+                # the converged final state, before commit; model.kin is still the start state
+                kin_keep = model.kin
+                model.kin = kin
+                par_keep = model.par
+                model.par = [float(c.value) for c in model.c_par]
+                out = (model.forces(), model.frame_fields(kin_start, par_start, ua0, ub0))
+                model.kin, model.par = kin_keep, par_keep
+                return out
+
+            ok, nit, nsub, cuts, br, meas = model.advance(kin, before_commit=measure)
+            model.hint = None
+            cs["iterations"] += nit
+            if not ok:
+                res.error = ConvergenceError(
+                    f"cycle {cyc + 1} frame {i + 1} ({pct:.1f} % of cycle, F {kin.axial_force_n:.1f} N, flexion "
+                    f"{kin.flexion_deg:.2f} deg) did not converge after {cfg.solver.max_cutbacks} cut-backs "
+                    f"({br.reason}); frames before it are kept")
+                return res
+            (fm, fl, ftray, g3), ff = meas
+            stats = comm.bcast(ff["_stats"] if ff else None, root=0)
+            fz = fm + fl
+            g1, g2 = br.g_residuals[:2]
+            rec = FrameRecord(
+                cycle=cyc + 1, frame=i + 1, percent=pct, flexion_deg=kin.flexion_deg,
+                axial_force_n=kin.axial_force_n, ap_displacement_mm=kin.ap_displacement_mm,
+                ie_rotation_deg=kin.ie_rotation_deg, depth_medial_mm=model.par[0],
+                depth_lateral_mm=model.par[1], ml_translation_mm=model.par[2], ml_force_residual_n=float(g3),
+                femur_force_n=fz, force_residual_n=float(g1),
+                moment_residual_nmm=float(g2), residual_norm_n=float(br.residual_norm), tray_force_n=ftray,
+                medial_force_n=fm, lateral_force_n=fl, medial_share=fm / fz if fz > 0 else float("nan"),
+                max_pressure_articular_mpa=stats["p_art"], max_pressure_backside_mpa=stats["p_back"],
+                backside_contact_area_mm2=stats["area_back"], ap_micromotion_medial_um=stats["ap_medial_um"],
+                ap_micromotion_lateral_um=stats["ap_lateral_um"], ml_micromotion_um=stats["ml_um"],
+                ie_micromotion_deg=stats["ie_deg"],
+                max_plastic_strain=comm.allreduce(model.qm.max_equivalent_plastic_strain(), MPI.MAX),
+                newton_iterations=nit, substeps=nsub, cutbacks=cuts, wall_s=time.perf_counter() - t0,
+                predictor=model.last_predictor)
+            recs.append(rec)
+            res.records.append(rec)
+            states.append((model.u_old.x.array.copy(), list(model.par)))
+            if comm.rank == 0:
+                ff.pop("_stats")
+                per_frame.append(ff)
+                loads.append(kin.axial_force_n)
+                b = ff["backside"]
+                inc = np.linalg.norm(b["slip_mm"], axis=1) * (b["pressure_mpa"] > 0)
+                cs["cum"] = inc if cs["cum"] is None else cs["cum"] + inc
+            cs["next_frame"], cs["elapsed_s"] = i + 1, time.perf_counter() - tc
+            save(cyc, cs)
+            if progress:
+                progress(rec)
+        cum, n_cyc_it = cs["cum"], cs["iterations"]
+        peak, mean = (comm.bcast((float(cum.max()), float(cum.mean())) if comm.rank == 0 else None, root=0))
+        change = None if prev_peak is None else abs(peak - prev_peak) / max(prev_peak, 1e-300)
+        apm = np.array([r.ap_micromotion_medial_um for r in recs])
+        apl = np.array([r.ap_micromotion_lateral_um for r in recs])
+        ml = np.array([r.ml_micromotion_um for r in recs])
+        ie = np.array([r.ie_micromotion_deg for r in recs])
+        res.cycles.append(CycleSummary(
+            cycle=cyc + 1, peak_cumulative_um=1e3 * peak, mean_cumulative_um=1e3 * mean, relative_change=change,
+            ap_range_medial_um=float(np.ptp(np.append(apm, 0))), ap_range_lateral_um=float(np.ptp(np.append(apl, 0))),
+            ap_max_medial_um=float(np.abs(apm).max()), ap_max_lateral_um=float(np.abs(apl).max()),
+            ml_range_um=float(np.ptp(np.append(ml, 0))), ie_range_deg=float(np.ptp(np.append(ie, 0))),
+            newton_iterations=n_cyc_it, wall_s=time.perf_counter() - tc,
+            time_split_s={k: v - cs.get("timing0", {}).get(k, 0.0) for k, v in model.solver.timing.items()}))
+        if comm.rank == 0:
+            res.fields = _field_arrays(model, per_frame, loads)
+            res.cumulative_micromotion_mm = cum
+        prev_peak, prev_states, cs = peak, states, None
+        if cycles is None and change is not None and change < cfg.gait.micromotion_tolerance:
+            res.preconditioning_converged = True
+            break
+        save(cyc + 1, None)
+    res.final_state = {"model": model.state_dict(), "prev_peak": prev_peak, "prev_states": prev_states}
+    return res

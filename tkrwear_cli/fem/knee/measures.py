@@ -1,0 +1,101 @@
+"""Measurements of the knee gait model: micromotion points, contact forces and the nodal fields of a frame."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from dolfinx import fem
+from mpi4py import MPI
+
+from tkrwear_cli.contact.penalty import nodal_contact_state
+from tkrwear_cli.fem.knee.kinematics import Kinematics
+
+
+class Measures:
+    """The measurements of ``KneeGaitModel`` (a mixin): they read the state and set only their references.
+
+    Uses the model's samplers (``s_art``, ``s_back``, ``s_per``), ``condyles``, ``tray_pieces``,
+    the compiled force forms (``_fz_forms``, ``_tray_fz``, ``_g3``) and the contact parameters;
+    the references are the measurement points ``pts`` and the cycle's start displacement ``_u_ref``.
+    """
+
+    # ------------------------------------------------------------------ measurement points
+    def _setup_points(self):
+        cfg = self.cfg
+        self.pts = None
+        if self.comm.rank != 0:
+            return
+        h = cfg.mesh.size_contact_mm
+        P = self.s_back.points_mm
+        s2 = cfg.femur.condyle_spacing_mm / 2
+        ap = []
+        for xc in (s2, -s2):  # medial, lateral
+            near = np.flatnonzero(np.abs(P[:, 0] - xc) <= h)
+            ap.append(int(near[np.argmin(P[near, 1] + 1e-3 * np.abs(P[near, 0] - xc))]))
+        Q = self.s_per.points_mm
+        band = np.flatnonzero(np.abs(Q[:, 1]) <= h)
+        xmin = Q[band, 0].min()
+        edge = band[Q[band, 0] <= xmin + 0.1]
+        ml = int(edge[np.argmin(Q[edge, 2])])
+        self.pts = {"ap_medial": ap[0], "ap_lateral": ap[1], "ml_lateral": ml,
+                    "ap_medial_xyz": P[ap[0]].tolist(), "ap_lateral_xyz": P[ap[1]].tolist(),
+                    "ml_lateral_xyz": Q[ml].tolist()}
+
+    # ------------------------------------------------------------------ measurements
+    def forces(self):
+        """(medial, lateral vertical force on the femur, vertical force of the tray on the insert, ML force on
+        the femur), N. Read before commit: committing zeroes the friction increment."""
+        comm = self.comm
+        fm, fl = (comm.allreduce(fem.assemble_scalar(f), MPI.SUM) for f in self._fz_forms)
+        ft = comm.allreduce(fem.assemble_scalar(self._tray_fz), MPI.SUM)
+        fx = comm.allreduce(fem.assemble_scalar(self._g3), MPI.SUM)
+        return fm, fl, ft, fx
+
+    def start_cycle_reference(self):
+        self._u_ref = (self._sample(self.s_back, self.u), self._sample(self.s_per, self.u))
+
+    def frame_fields(self, kin_start: Kinematics, par_start, u_art0, u_back0):
+        """Nodal fields of the frame (rank 0, else None) and the micromotion measures."""
+        ua, ub, up = (self._sample(s, self.u) for s in (self.s_art, self.s_back, self.s_per))
+        if self.comm.rank != 0:
+            return None
+        out = {}
+        # articular: each node against the nearer condyle
+        X = self.s_art.points_mm + ua
+        best = None
+        for j, cond in enumerate(self.condyles):
+            pose_new = self.pose(self.kin, j)
+            pose_old = (kin_start.psi, kin_start.phi, kin_start.ty, par_start[j], par_start[2])
+            dc = cond.rigid_increment_np(X, pose_old, pose_new)
+            st = nodal_contact_state(X, ua - u_art0, lambda Y: cond.gap_np(Y, *pose_new), self.k_n,
+                                     self.mu_a, self.eps, dc)
+            if best is None:
+                best = list(st)
+            else:
+                take = st[0] < best[0]
+                for k in range(5):
+                    best[k] = np.where(take[:, None] if best[k].ndim == 2 else take, st[k], best[k])
+        out["articular"] = {"gap_mm": best[0], "pressure_mpa": best[1], "slip_mm": best[2],
+                            "shear_traction_mpa": best[3], "displacement_mm": ua}
+        Xb = self.s_back.points_mm + ub
+        plane = self.tray_pieces[0]
+        st = nodal_contact_state(Xb, ub - u_back0, plane.gap_np, self.k_n, self.mu_b, self.eps, np.zeros(3))
+        out["backside"] = {"gap_mm": st[0], "pressure_mpa": st[1], "slip_mm": st[2],
+                           "shear_traction_mpa": st[3], "displacement_mm": ub}
+        rb, rp = self._u_ref
+        d_b = ub - rb
+        d_p = up - rp
+        P = self.s_back.points_mm
+        c = P.mean(axis=0)
+        x, y = P[:, 0] - c[0], P[:, 1] - c[1]
+        dm = d_b - d_b.mean(axis=0)
+        ie = float(np.sum(x * dm[:, 1] - y * dm[:, 0]) / np.sum(x * x + y * y))
+        mm = {"ap_medial_um": 1e3 * float(d_b[self.pts["ap_medial"], 1]),
+              "ap_lateral_um": 1e3 * float(d_b[self.pts["ap_lateral"], 1]),
+              "ml_um": 1e3 * float(d_p[self.pts["ml_lateral"], 0]),
+              "ie_deg": math.degrees(ie)}
+        na = self.s_back.nodal_area_mm2
+        out["_stats"] = {"p_art": float(best[1].max(initial=0)), "p_back": float(st[1].max(initial=0)),
+                         "area_back": float(na[st[1] > 0].sum()), **mm}
+        return out

@@ -1,0 +1,112 @@
+"""The femur's free ML position: a bracketed Newton on the ML force G3(t_x) = 0 around the bordered Newton."""
+
+from __future__ import annotations
+
+from tkrwear_cli.fem.bordered import BorderedResult, decreasing_root_step
+from tkrwear_cli.fem.knee.kinematics import Kinematics
+
+ML_TOL = 5e-6  #: |G3| <= ML_TOL x F: the femur's ML force equilibrium (free ML)
+ML_MAX_EVALUATIONS = 25  #: equilibrium solves per (sub)step in the search for the ML position
+ML_SEARCH_TOL = 1e-3  #: x F: equilibrium tolerance of the ML search's evaluations while |G3| > ML_NEAR x F
+ML_NEAR = 1e-2  #: x F: below this |G3|, the joint Newton on all unknowns finishes the ML search
+ML_SEARCH_MAX_IT = 15  #: Newton iterations of one ML search evaluation before it retreats
+ML_MAX_RETREATS = 3  #: failed ML search evaluations (each retreats halfway) before the step is cut back
+ML_FINISH_MAX_IT = 8  #: iterations of the joint Newton on (u, depths, t_x) that finishes the ML search
+ML_MAX_STEP_MM = 0.5  #: largest ML move (mm) of one evaluation while the root is not bracketed
+
+
+class FreeMLSearch:
+    """The free-ML equilibrium of ``KneeGaitModel`` (a mixin; ``gait.femur_ml = "free"``).
+
+    Uses the model's ``solver`` (t_x = ``c_par[2]`` is its third unknown), the committed ``par``,
+    the start of ``predict`` (``last_predictor``, ``start_residuals``) and keeps the last slope
+    dG3/dt_x in ``_k_ml``.
+    """
+
+    def _solve_free_ml(self, kin: Kinematics, tols: dict, F: float):
+        """Equilibrium with the femur's ML position t_x found by a bracketed Newton on G3(t_x) = 0.
+
+        Each evaluation is the bordered Newton on (u, d_m, d_l) with t_x held; its last
+        tangent gives dG3/dt_x along the equilibrium path (``reduced_sensitivity``) and the
+        tangent predictor of the next evaluation (``add_sensitivity_step``). G3 does not increase
+        with t_x (the dish and friction push a displaced femur back), so each evaluation's sign
+        bounds the root on one side (``decreasing_root_step``).
+        ``tols["max_it"]`` bounds the Newton iterations of all evaluations together. The search's
+        evaluations are solved to ``ML_SEARCH_TOL`` x F until |G3| <= ML_NEAR x F;
+        from there one Newton on all unknowns (t_x free) finishes to the full tolerances, or, if
+        it fails within ``ML_FINISH_MAX_IT`` iterations, the search goes on with evaluations to
+        the full tolerances. An evaluation that fails retreats halfway to the last equilibrium
+        found. A start from the cycle predictor (a preconditioned cycle) whose ML force is already
+        within ML_NEAR x F goes to the joint Newton directly. (Solving t_x in the same Newton as u
+        oscillated at the 168-372 N swing frames: docs/knee_gait.md.)
+        """
+        sol, held, tgt = self.solver, [2], self._targets(kin)
+        tol, budget = tols["tol_g"][2], tols["max_it"]
+        loose = {**tols, "tol_r": ML_SEARCH_TOL * F, "tol_g": [ML_SEARCH_TOL * F] * 3}
+        total = 0
+
+        def newton(opts, cap=None, **kw):  # one bordered Newton within the (sub)step's iteration budget
+            nonlocal total
+            left = budget - total
+            if left <= 0:
+                return BorderedResult(False, 0, float("nan"), (float("nan"),) * 3, "iteration budget spent")
+            r = sol.solve(tgt, **{**opts, "max_it": min(cap or left, left)}, **kw)
+            total += r.iterations
+            return r
+
+        def restore(state):
+            self.u.x.array[:] = state[0]
+            for c, v in zip(self.c_par, state[1]):
+                c.value = v
+
+        def done(r):
+            return BorderedResult(True, total, r.residual_norm, r.g_residuals, "converged")
+
+        good = (self.u.x.array.copy(), [float(c.value) for c in self.c_par], float(self.par[2]))
+        g0 = self.start_residuals[1] if self.start_residuals is not None else sol.residuals(tgt)[1]
+        if self.last_predictor == "cycle" and abs(g0[2]) <= ML_NEAR * F:
+            # a preconditioned cycle's start is close already: the joint Newton alone
+            fin = newton(tols, ML_FINISH_MAX_IT)
+            if fin.converged:
+                return done(fin)
+            restore(good)
+        near, below, above, retreats = False, None, None, 0
+        br = newton(loose, ML_SEARCH_MAX_IT, held=held, min_it=1 if self._k_ml is None else 0)
+        for _ in range(ML_MAX_EVALUATIONS):
+            x = float(self.c_par[2].value)
+            if not br.converged:
+                if near or retreats >= ML_MAX_RETREATS or total >= budget:
+                    break
+                # retreat: halfway back to the last equilibrium found (or the committed ML position)
+                retreats += 1
+                restore(good)
+                self.c_par[2].value = 0.5 * (x + good[2])
+                br = newton(loose, ML_SEARCH_MAX_IT, held=held)
+                continue
+            f = float(br.g_residuals[2])
+            good = (self.u.x.array.copy(), [float(c.value) for c in self.c_par], x)
+            sens = sol.reduced_sensitivity(held)
+            if sens is not None:
+                self._k_ml = float(sens[0][0, 0])
+            if not near and abs(f) <= ML_NEAR * F:
+                near = True
+                # close to the root the ML response is smooth: one Newton on all unknowns finishes
+                fin = newton(tols, ML_FINISH_MAX_IT)
+                if fin.converged:
+                    return done(fin)
+                restore(good)
+                br = newton(tols, held=held)  # else: the nested search, to the full tolerances
+                continue
+            if near and abs(f) <= tol:
+                return done(br)
+            if f > 0 and (below is None or x > below[0]):
+                below = (x, f)
+            if f < 0 and (above is None or x < above[0]):
+                above = (x, f)
+            x_new = decreasing_root_step(x, f, self._k_ml, below, above, ML_MAX_STEP_MM)
+            if not (sens is not None and sol.add_sensitivity_step(held, [x_new - x])):
+                self.c_par[2].value = x_new
+            br = newton(tols, held=held) if near else newton(loose, ML_SEARCH_MAX_IT, held=held)
+        else:
+            return BorderedResult(False, total, br.residual_norm, br.g_residuals, "ML position not found")
+        return BorderedResult(False, total, br.residual_norm, br.g_residuals, br.reason)

@@ -1,0 +1,237 @@
+"""The knee gait model: unknowns, solver and state of the insert between femur and tray.
+
+Setup (mesh, material, pose constants, forms, bordered Newton, samplers), the pose and the
+committed state (commit, revert, checkpoint state) and the (sub)step solve with cut-backs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from dolfinx import fem
+from mpi4py import MPI
+
+from tkrwear_cli.config.knee import KneeRunConfig
+from tkrwear_cli.fem.bordered import BorderedNewton
+from tkrwear_cli.fem.knee.forms import build_forms
+from tkrwear_cli.fem.knee.kinematics import Kinematics, PosedCondyle
+from tkrwear_cli.fem.knee.measures import Measures
+from tkrwear_cli.fem.knee.ml_search import ML_TOL, FreeMLSearch
+from tkrwear_cli.fem.knee.predictors import Predictors
+from tkrwear_cli.fem.quadrature_material import QuadratureMaterial
+from tkrwear_cli.fem.surface import SurfaceSampler
+from tkrwear_cli.geometry.rigid_parts import femoral_component, tray
+from tkrwear_cli.geometry.tags import SurfaceTag
+from tkrwear_cli.materials.registry import make_material
+
+LOCK_TAGS = (SurfaceTag.LOCK_DOVETAIL_MEDIAL, SurfaceTag.LOCK_DOVETAIL_LATERAL, SurfaceTag.LOCK_PIN,
+             SurfaceTag.LOCK_RIM)
+
+
+class KneeGaitModel(Predictors, FreeMLSearch, Measures):
+    """Forms, unknowns and solver of the insert between femur and tray; built once.
+
+    The forms are those of ``forms.build_forms``; the predictors, the free-ML search and the
+    measurements are the mixins of ``predictors``, ``ml_search`` and ``measures``.
+    """
+
+    def __init__(self, cfg: KneeRunConfig, msh_path, *, degree: int = 1, comm=MPI.COMM_WORLD,
+                 prefix: str = "tkw_knee_", allow_p2: bool = False):
+        import dolfinx.io.gmsh as dgmsh
+
+        from tkrwear_cli.geometry.gmsh_session import gmsh_session
+
+        if degree != 1 and not allow_p2:
+            raise ValueError(
+                f"knee gait solver: degree {degree} is not verified (vertex-quadrature contact puts all "
+                "contact force on vertex nodes; P2 gave a 45 % larger femur approach than P1 at h = 1.4 "
+                "and 2.5 mm); use degree=1, or allow_p2=True for experiments")
+        self.cfg = cfg
+        with gmsh_session("read") as gmsh:
+            if comm.rank == 0:
+                gmsh.open(str(msh_path))
+            md = dgmsh.model_to_mesh(gmsh.model, comm, 0, gdim=3)
+        self.msh, ft = md.mesh, md.facet_tags
+        msh = self.msh
+        self.comm = comm
+        self.material = make_material(cfg.material.name)
+        E = float(getattr(self.material, "E_mpa", None) or self.material.E_inst_mpa)
+        self.V = fem.functionspace(msh, ("Lagrange", degree, (3,)))
+        self.V1 = fem.functionspace(msh, ("Lagrange", 1, (3,)))
+        self.u = fem.Function(self.V, name="displacement_mm")
+        self.u_old = fem.Function(self.V)
+        self.qm = QuadratureMaterial(self.material, self.u)
+        #: time of one frame (s): the viscoelastic update integrates over step_len x this
+        self.frame_dt_s = cfg.gait.cycle_time_s / cfg.gait.n_frames
+        self.qm.dt_s = self.frame_dt_s
+        self.dofs = self.V.dofmap.index_map.size_global * 3
+        h_c = cfg.mesh.size_contact_mm
+        self.k_n = cfg.contact.penalty_factor * E / h_c
+        eps = cfg.contact.slip_regularisation_mm
+        mu_a, mu_b = cfg.contact.articular_friction, cfg.contact.backside_friction
+        self.mu_a, self.mu_b, self.eps = mu_a, mu_b, eps
+        C = lambda v: fem.Constant(msh, float(v))  # noqa: E731
+        # pose constants: now (psi, phi, ty) and at the last converged state
+        self.c_psi, self.c_phi, self.c_ty = C(0), C(0), C(0)
+        self.c_psi0, self.c_phi0, self.c_ty0 = C(0), C(0), C(0)
+        #: the bordered unknowns: medial and lateral condyle depth (mm, down), femur ML translation (mm, + medial)
+        self.c_par = [C(0), C(0), C(0)]
+        self.c_par0 = [C(0), C(0), C(0)]
+        self.c_depth = self.c_par[:2]
+        self.c_ramp = C(1.0)
+        self.condyles = [PosedCondyle(c) for c in femoral_component(cfg, 0.0, (0.0, 0.0, 0.0))]
+        self.tray_pieces = tray(cfg)
+        self.interference = float(cfg.lock.interference_mm)
+        W = cfg.tray.tray_ml_width_mm
+        self.x_load = cfg.gait.axial_offset_medial_fraction * W
+
+        forms = build_forms(self, ft)
+        self._fz_forms, self._tray_fz, self.tray_by_tag = forms.fz_forms, forms.tray_fz, forms.tray_by_tag
+        #: ML of the femur: "free" (ISO 14243-3; third unknown, G3 = 0) or "fixed" at t_x = 0
+        self.ml_free = cfg.gait.femur_ml == "free"
+        m = 3 if self.ml_free else 2
+        self.solver = BorderedNewton(self.u, forms.R, forms.K, self.c_par[:m], forms.B[:m], forms.G[:m],
+                                     forms.C[:m], [row[:m] for row in forms.D[:m]], prefix,
+                                     before_assembly=self.qm.update, weights=[1.0, 1.0 / 20.0, 1.0][:m],
+                                     max_param_step=0.25, max_backtracks=4, free_steps=4)
+        self._g3 = fem.form(forms.G[2])
+        # -- output samplers
+        self.s_art = SurfaceSampler.create(self.V1, ft, [SurfaceTag.ARTICULAR_MEDIAL, SurfaceTag.ARTICULAR_LATERAL])
+        self.s_back = SurfaceSampler.create(self.V1, ft, [SurfaceTag.BACKSIDE])
+        self.s_per = SurfaceSampler.create(self.V1, ft, [SurfaceTag.RIM, *LOCK_TAGS, SurfaceTag.BACKSIDE])
+        self.u1 = fem.Function(self.V1)
+        self._setup_points()
+        self.kin = None  # committed kinematics
+        self.par = [0.0, 0.0, 0.0]  # committed (depth medial, depth lateral, femur ML translation), mm
+        self.u_prev = fem.Function(self.V)  # the state before the last committed step (secant predictor)
+        self.par_prev = None
+        self._step_len = None
+        self.hint = None  # (du, d_depth) of this frame in the previous cycle (cycle predictor)
+        self.last_predictor = ""
+        self._u_ref = None  # backside/periphery displacement at the start of the cycle
+        self._k_ml = None  # dG3/dt_x (N/mm) of the last equilibrium (free ML)
+        self.start_residuals = None  # (|R|, G - g) of the last predicted start, when evaluated
+        self.hint_preferred = True  # the hint is this geometry's own previous cycle (prefer_cycle_predictor)
+
+    # ------------------------------------------------------------------ state
+    def pose(self, kin: Kinematics, j: int, par=None):
+        """(psi, phi, ty, depth_j, tx) of condyle j at ``kin`` with ``par`` (default: committed)."""
+        p = self.par if par is None else par
+        return (kin.psi, kin.phi, kin.ty, p[j], p[2])
+
+    def set_target(self, kin: Kinematics):
+        self._target = kin
+        self.c_psi.value, self.c_phi.value, self.c_ty.value = kin.psi, kin.phi, kin.ty
+
+    def recontact_step(self, j: int, min_pen: float = 2e-3) -> float:
+        """Depth step (mm) that brings condyle j, out of contact, back onto the deformed surface.
+
+        Step = g_min + min_pen: the closest node of the condyle's side then penetrates by
+        ``min_pen`` at the current target pose (the Newton step of a condyle without force
+        is undefined: its Schur pivot vanishes).
+        """
+        if j >= 2:
+            return 0.0
+        un = self._sample(self.s_art, self.u)
+        step = None
+        if self.comm.rank == 0:
+            X = self.s_art.points_mm + un
+            side = (X[:, 0] > 0) if j == 0 else (X[:, 0] <= 0)
+            par = [float(c.value) for c in self.c_par]
+            g = self.condyles[j].gap_np(X[side], *self.pose(self._target, j, par))[0].min()
+            step = float(np.clip(g + min_pen, 0.0, 1.0))
+        return self.comm.bcast(step, root=0)
+
+    def commit(self, kin: Kinematics, step_len: float | None = None):
+        """Accept the current state; ``step_len`` (frames) feeds the secant predictor."""
+        if step_len is None:
+            self._step_len = None
+        else:
+            self.u_prev.x.array[:] = self.u_old.x.array
+            self.par_prev = list(self.par)
+            self._step_len = float(step_len)
+        self.u_old.x.array[:] = self.u.x.array
+        self.qm.commit()
+        self.kin = kin
+        self.par = [float(c.value) for c in self.c_par]
+        self.c_psi0.value, self.c_phi0.value, self.c_ty0.value = kin.psi, kin.phi, kin.ty
+        for c0, d in zip(self.c_par0, self.par):
+            c0.value = d
+
+    def state_dict(self) -> dict:
+        """The committed state (this rank's arrays): what a checkpoint must hold to continue."""
+        return {"u": self.u_old.x.array.copy(), "u_prev": self.u_prev.x.array.copy(), "kin": self.kin,
+                "par": list(self.par), "par_prev": self.par_prev, "step_len": self._step_len,
+                "ramp": float(self.c_ramp.value), "material_state": self.qm.state.copy(),
+                "n_dofs_local": int(self.u.x.array.size)}
+
+    def load_state(self, d: dict) -> None:
+        """Make ``d`` (from ``state_dict``) the committed state."""
+        if d["n_dofs_local"] != self.u.x.array.size or d["material_state"].shape != self.qm.state.shape:
+            raise ValueError("checkpoint: its mesh partition does not match this model")
+        self.u.x.array[:] = d["u"]
+        self.u_prev.x.array[:] = d["u_prev"]
+        self.c_ramp.value = d["ramp"]
+        for c, v in zip(self.c_par, d["par"]):
+            c.value = v
+        self.qm.state = d["material_state"].copy()
+        self.qm.revert()
+        self.commit(d["kin"])
+        self.par_prev, self._step_len = d["par_prev"], d["step_len"]
+
+    def revert(self):
+        self.u.x.array[:] = self.u_old.x.array
+        self.qm.revert()
+        for c, d in zip(self.c_par, self.par):
+            c.value = d
+
+    def _sample(self, sampler, f):
+        self.u1.interpolate(f)
+        return sampler.sample(self.u1)
+
+    def _targets(self, kin):
+        return [kin.axial_force_n, 0.0, 0.0][:self.solver.m]
+
+    def solve(self, kin: Kinematics, ramp: float | None = None, step_len: float | None = None):
+        self.set_target(kin)
+        self.qm.dt_s = self.frame_dt_s * (1.0 if step_len is None else step_len)
+        if ramp is not None:
+            self.c_ramp.value = ramp
+        self.last_predictor = self.predict(kin, step_len)
+        s = self.cfg.solver
+        F_scale = max(kin.axial_force_n, 100.0)
+        tols = dict(tol_r=1e-6 * F_scale, tol_g=[1e-6 * F_scale, 2e-5 * F_scale, ML_TOL * F_scale][:self.solver.m],
+                    max_it=s.max_newton_iterations, on_singular=self.recontact_step)
+        if not self.ml_free:
+            return self.solver.solve(self._targets(kin), **tols)
+        return self._solve_free_ml(kin, tols, F_scale)
+
+    def advance(self, target: Kinematics, ramp: float | None = None, before_commit=None):
+        """Solve from the committed state to ``target`` with cut-backs; commit sub-steps.
+
+        ``before_commit()`` runs on the converged final state before it is committed (forces
+        and fields must be read there: committing zeroes the friction slip increment).
+        Returns (ok, newton_iterations, substeps, cutbacks, last BorderedResult, before_commit's value).
+        """
+        extra = None
+        start = self.kin
+        done, frac, n_it, n_sub, cuts, consecutive = 0.0, 1.0, 0, 0, 0, 0
+        res = None
+        while done < 1.0 - 1e-12:
+            goal = min(1.0, done + frac)
+            sub = start.lerp(target, goal)
+            res = self.solve(sub, ramp, step_len=goal - done)
+            n_it += res.iterations
+            if res.converged:
+                if goal >= 1.0 - 1e-12 and before_commit is not None:
+                    extra = before_commit()
+                self.commit(sub, step_len=goal - done)
+                done, n_sub, consecutive = goal, n_sub + 1, 0
+                frac = min(1.0 - done, 2 * frac) if done < 1 else frac
+                continue
+            self.revert()
+            cuts += 1
+            consecutive += 1
+            if consecutive > self.cfg.solver.max_cutbacks:
+                return False, n_it, n_sub, cuts, res, None
+            frac *= 0.5
+        return True, n_it, n_sub, cuts, res, extra
