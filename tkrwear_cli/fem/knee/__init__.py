@@ -38,11 +38,11 @@ model ``predictors``, ``ml_search`` (the femur's free ML position) and ``measure
 """
 
 from tkrwear_cli.fem.knee.checkpoint import GaitCheckpoint
-from tkrwear_cli.fem.knee.driver import run_knee_gait
+from tkrwear_cli.fem.knee.driver import CycleState, run_knee_gait
 from tkrwear_cli.fem.knee.forms import G_ACT
 from tkrwear_cli.fem.knee.kinematics import CHANNELS, Kinematics, PosedCondyle, gait_frames
 from tkrwear_cli.fem.knee.model import KneeGaitModel
 from tkrwear_cli.fem.knee.records import CycleSummary, FrameRecord, KneeGaitResult, save_fields
 
-__all__ = ["CHANNELS", "G_ACT", "CycleSummary", "FrameRecord", "GaitCheckpoint", "Kinematics",
+__all__ = ["CHANNELS", "G_ACT", "CycleState", "CycleSummary", "FrameRecord", "GaitCheckpoint", "Kinematics",
            "KneeGaitModel", "KneeGaitResult", "PosedCondyle", "gait_frames", "run_knee_gait", "save_fields"]

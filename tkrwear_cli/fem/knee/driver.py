@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field, fields
+
 import numpy as np
 from mpi4py import MPI
 
@@ -13,6 +15,36 @@ from tkrwear_cli.fem.knee.kinematics import CHANNELS, Kinematics, gait_frames
 from tkrwear_cli.fem.knee.model import KneeGaitModel
 from tkrwear_cli.fem.knee.records import CycleSummary, FrameRecord, KneeGaitResult, _field_arrays
 from tkrwear_cli.loading.gait import iso14243_3
+
+
+@dataclass
+class CycleState:
+    """The gait cycle in progress: what a checkpoint between two of its frames holds to go on.
+
+    Arrays are this rank's; the per-frame fields and the cumulative micromotion are on rank 0 only.
+    """
+
+    per_frame: list = field(default_factory=list)  #: nodal fields of each converged frame (``frame_fields``)
+    loads: list = field(default_factory=list)  #: axial force of each converged frame, N
+    cum: np.ndarray | None = None  #: cumulative backside micromotion so far, mm per backside node
+    iterations: int = 0  #: Newton iterations of the cycle so far
+    recs: list = field(default_factory=list)  #: the cycle's ``FrameRecord``s so far
+    elapsed_s: float = 0.0  #: wall time of the cycle until its last converged frame, s
+    #: (u, par) at the start of the cycle and after each converged frame: the next cycle's hints
+    states: list = field(default_factory=list)
+    next_frame: int = 0  #: index of the next frame to solve
+    #: (backside, periphery) displacement at the start of the cycle: the micromotion reference
+    u_ref: tuple | None = None
+    timing0: dict = field(default_factory=dict)  #: the solver's timers at the start of the cycle (this process), s
+
+    def to_dict(self) -> dict:
+        """The checkpoint's form: a dict with the field names as keys (the values are not copied)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "CycleState":
+        """The state of a checkpoint's dict (``to_dict``)."""
+        return cls(**d)
 
 
 def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cycles: int | None = None,
@@ -59,7 +91,8 @@ def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cyc
                  "cycle_state": None, "prev_peak": warm_start["prev_peak"], "prev_states": warm_start["prev_states"]}
         res.warm_started = True
     if saved is not None:
-        return _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved)
+        return _gait_cycles(model, cfg=cfg, frames=fr, result=res, cycles=cycles, progress=progress,
+                            checkpoint=checkpoint, saved=saved)
     # -- seating: interference ramp and load ramp at the 0 % kinematics
     model.kin = Kinematics(kin0.flexion_deg, 0.0, kin0.ap_displacement_mm, kin0.ie_rotation_deg)
     model.commit(model.kin)
@@ -77,48 +110,56 @@ def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cyc
             return res
     model.c_ramp.value = 1.0
     model._step_len = None  # the seating ramp is no trend for the gait frames
-    return _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, None)
+    return _gait_cycles(model, cfg=cfg, frames=fr, result=res, cycles=cycles, progress=progress,
+                        checkpoint=checkpoint)
 
 
-def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved):
-    """The gait cycles of ``run_knee_gait`` from the seated state or from a checkpoint."""
+def _gait_cycles(model: KneeGaitModel, *, cfg: KneeRunConfig, frames: list, result: KneeGaitResult,
+                 cycles: int | None = None, progress=None, checkpoint: GaitCheckpoint | None = None,
+                 saved: dict | None = None) -> KneeGaitResult:
+    """The gait cycles of ``run_knee_gait`` from the seated state or from a checkpoint.
+
+    ``frames`` are the ``(percent, Kinematics)`` of a cycle, ``result`` is filled in and
+    returned, ``saved`` is a checkpoint payload (or a warm start in its form) to continue from;
+    the other arguments are those of ``run_knee_gait``.
+    """
     comm = model.comm
     max_cycles = cycles or cfg.gait.max_preconditioning_cycles
     prev_peak, prev_states, start_cycle, cs = None, None, 0, None
     if saved is not None:
         model.load_state(saved["model"])
-        res.records, res.cycles, res.seating = saved["records"], saved["cycles"], saved["seating"]
-        prev_peak, prev_states, start_cycle, cs = (saved["prev_peak"], saved["prev_states"], saved["cycle"],
-                                                   saved["cycle_state"])
-        if not res.warm_started:
-            res.resumed_from = {"cycle": start_cycle + 1, "frame": (cs or {}).get("next_frame", 0) + 1}
+        result.records, result.cycles, result.seating = saved["records"], saved["cycles"], saved["seating"]
+        prev_peak, prev_states, start_cycle = saved["prev_peak"], saved["prev_states"], saved["cycle"]
+        cs = None if saved["cycle_state"] is None else CycleState.from_dict(saved["cycle_state"])
+        if not result.warm_started:
+            result.resumed_from = {"cycle": start_cycle + 1, "frame": (cs.next_frame if cs is not None else 0) + 1}
         if cs is not None:  # this process's solver timers start at zero
-            cs["timing0"] = {k: 0.0 for k in model.solver.timing}
+            cs.timing0 = {k: 0.0 for k in model.solver.timing}
 
     def save(cyc, cycle_state):
         if checkpoint is not None:
-            checkpoint.save(comm, {"model": model.state_dict(), "records": res.records, "cycles": res.cycles,
-                                   "seating": res.seating, "prev_peak": prev_peak, "prev_states": prev_states,
-                                   "cycle": cyc, "cycle_state": cycle_state})
+            checkpoint.save(comm, {"model": model.state_dict(), "records": result.records, "cycles": result.cycles,
+                                   "seating": result.seating, "prev_peak": prev_peak, "prev_states": prev_states,
+                                   "cycle": cyc,
+                                   "cycle_state": None if cycle_state is None else cycle_state.to_dict()})
 
     save(start_cycle, cs)
     for cyc in range(start_cycle, max_cycles):
         if cs is None:
             model.start_cycle_reference()
-            cs = {"per_frame": [], "loads": [], "cum": None, "iterations": 0, "recs": [], "elapsed_s": 0.0,
-                  "states": [(model.u_old.x.array.copy(), list(model.par))], "next_frame": 0,
-                  "u_ref": model._u_ref, "timing0": dict(model.solver.timing)}
-        model._u_ref = cs["u_ref"]
-        per_frame, loads, recs, states = cs["per_frame"], cs["loads"], cs["recs"], cs["states"]
-        tc = time.perf_counter() - cs["elapsed_s"]
-        for i in range(cs["next_frame"], len(fr)):
-            pct, kin = fr[i]
+            cs = CycleState(states=[(model.u_old.x.array.copy(), list(model.par))], u_ref=model._u_ref,
+                            timing0=dict(model.solver.timing))
+        model._u_ref = cs.u_ref
+        per_frame, loads, recs, states = cs.per_frame, cs.loads, cs.recs, cs.states
+        tc = time.perf_counter() - cs.elapsed_s
+        for i in range(cs.next_frame, len(frames)):
+            pct, kin = frames[i]
             t0 = time.perf_counter()
             if prev_states is not None:
                 (u1, d1), (u0, d0) = prev_states[i + 1], prev_states[i]
                 model.hint = (u1 - u0, [a - b for a, b in zip(d1, d0)])
                 # a warm start's first cycle has the hints of another geometry: let the merit choose
-                model.hint_preferred = not (res.warm_started and cyc == 0)
+                model.hint_preferred = not (result.warm_started and cyc == 0)
             kin_start, par_start = model.kin, list(model.par)
             ua0 = model._sample(model.s_art, model.u_old)
             ub0 = model._sample(model.s_back, model.u_old)
@@ -134,13 +175,13 @@ def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved):
 
             ok, nit, nsub, cuts, br, meas = model.advance(kin, before_commit=measure)
             model.hint = None
-            cs["iterations"] += nit
+            cs.iterations += nit
             if not ok:
-                res.error = ConvergenceError(
+                result.error = ConvergenceError(
                     f"cycle {cyc + 1} frame {i + 1} ({pct:.1f} % of cycle, F {kin.axial_force_n:.1f} N, flexion "
                     f"{kin.flexion_deg:.2f} deg) did not converge after {cfg.solver.max_cutbacks} cut-backs "
                     f"({br.reason}); frames before it are kept")
-                return res
+                return result
             (fm, fl, ftray, g3), ff = meas
             stats = comm.bcast(ff["_stats"] if ff else None, root=0)
             fz = fm + fl
@@ -161,7 +202,7 @@ def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved):
                 newton_iterations=nit, substeps=nsub, cutbacks=cuts, wall_s=time.perf_counter() - t0,
                 predictor=model.last_predictor)
             recs.append(rec)
-            res.records.append(rec)
+            result.records.append(rec)
             states.append((model.u_old.x.array.copy(), list(model.par)))
             if comm.rank == 0:
                 ff.pop("_stats")
@@ -169,32 +210,32 @@ def _gait_cycles(model, cfg, fr, res, cycles, progress, checkpoint, saved):
                 loads.append(kin.axial_force_n)
                 b = ff["backside"]
                 inc = np.linalg.norm(b["slip_mm"], axis=1) * (b["pressure_mpa"] > 0)
-                cs["cum"] = inc if cs["cum"] is None else cs["cum"] + inc
-            cs["next_frame"], cs["elapsed_s"] = i + 1, time.perf_counter() - tc
+                cs.cum = inc if cs.cum is None else cs.cum + inc
+            cs.next_frame, cs.elapsed_s = i + 1, time.perf_counter() - tc
             save(cyc, cs)
             if progress:
                 progress(rec)
-        cum, n_cyc_it = cs["cum"], cs["iterations"]
+        cum, n_cyc_it = cs.cum, cs.iterations
         peak, mean = (comm.bcast((float(cum.max()), float(cum.mean())) if comm.rank == 0 else None, root=0))
         change = None if prev_peak is None else abs(peak - prev_peak) / max(prev_peak, 1e-300)
         apm = np.array([r.ap_micromotion_medial_um for r in recs])
         apl = np.array([r.ap_micromotion_lateral_um for r in recs])
         ml = np.array([r.ml_micromotion_um for r in recs])
         ie = np.array([r.ie_micromotion_deg for r in recs])
-        res.cycles.append(CycleSummary(
+        result.cycles.append(CycleSummary(
             cycle=cyc + 1, peak_cumulative_um=1e3 * peak, mean_cumulative_um=1e3 * mean, relative_change=change,
             ap_range_medial_um=float(np.ptp(np.append(apm, 0))), ap_range_lateral_um=float(np.ptp(np.append(apl, 0))),
             ap_max_medial_um=float(np.abs(apm).max()), ap_max_lateral_um=float(np.abs(apl).max()),
             ml_range_um=float(np.ptp(np.append(ml, 0))), ie_range_deg=float(np.ptp(np.append(ie, 0))),
             newton_iterations=n_cyc_it, wall_s=time.perf_counter() - tc,
-            time_split_s={k: v - cs.get("timing0", {}).get(k, 0.0) for k, v in model.solver.timing.items()}))
+            time_split_s={k: v - cs.timing0.get(k, 0.0) for k, v in model.solver.timing.items()}))
         if comm.rank == 0:
-            res.fields = _field_arrays(model, per_frame, loads)
-            res.cumulative_micromotion_mm = cum
+            result.fields = _field_arrays(model, per_frame, loads)
+            result.cumulative_micromotion_mm = cum
         prev_peak, prev_states, cs = peak, states, None
         if cycles is None and change is not None and change < cfg.gait.micromotion_tolerance:
-            res.preconditioning_converged = True
+            result.preconditioning_converged = True
             break
         save(cyc + 1, None)
-    res.final_state = {"model": model.state_dict(), "prev_peak": prev_peak, "prev_states": prev_states}
-    return res
+    result.final_state = {"model": model.state_dict(), "prev_peak": prev_peak, "prev_states": prev_states}
+    return result
