@@ -260,3 +260,33 @@ def test_ml_force_sensitivity_of_the_equilibrium_matches_a_finite_difference(mes
     fd = (res1.g_residuals[2] - res0.g_residuals[2]) / h
     assert slope < 0  # the dish pushes a displaced femur back
     assert slope == pytest.approx(fd, rel=1e-3), (slope, fd)
+
+
+def test_written_pressure_is_the_solved_law(mesh):
+    """The fields are those of the solved law (its activation gap G_ACT included): on the backside plane,
+    the assembled contact force of the law (vertex quadrature, as the forms) equals sum_i p_i A_i of the
+    written pressure and nodal areas, to rounding."""
+    import ufl
+    from dolfinx import fem
+
+    from tkrwear_cli.fem.knee import KneeGaitModel
+    from tkrwear_cli.fem.knee.forms import contact_law
+
+    cfg = _cfg()
+    model = KneeGaitModel(cfg, mesh)
+    res = run_knee_gait(cfg, mesh, frames=FRAMES[:2], cycles=1, model=model)
+    f = res.fields["backside"]
+    written = float(np.sum(f["pressure_mpa"][-1] * f["nodal_area_mm2"]))
+    plane = model.tray_pieces[0]
+    tag = int(plane.acts_on)
+    ds = ufl.Measure("ds", domain=model.msh, subdomain_data=model.facet_tags,
+                     metadata={"quadrature_degree": 1, "quadrature_rule": "vertex"})
+    g, _ = plane.gap_ufl(ufl.SpatialCoordinate(model.msh) + model.u)
+    law = contact_law(model.k_n, model.mu_b, model.eps)
+    assembled = fem.assemble_scalar(fem.form(law.pressure_ufl(g) * ds(tag)))
+    assert written == pytest.approx(assembled, rel=1e-9)
+    assert written > 0.5 * 2000.0  # the backside carries most of the 2000 N
+    # without the activation gap the written sum would be off by k_n G_ACT A_contact
+    on = f["pressure_mpa"][-1] > 0
+    shift = model.k_n * 1e-6 * float(np.sum(f["nodal_area_mm2"][on]))
+    assert shift > 1e-6 * written

@@ -109,7 +109,3 @@ def contact_traction(u, u_old, surface, law: PenaltyCoulomb, rigid_increment):
     g, n = surface.gap_ufl(X)
     return law.traction_ufl(g, n, tangential_slip(u, u_old, n, rigid_increment) if law.mu > 0 else None)
 
-
-def nodal_contact_state(X, du, surface_gap, k_n, mu, eps_slip, rigid_increment, g_act_mm: float = 0.0):
-    """:meth:`PenaltyCoulomb.nodal_state` of the law ``(k_n, mu, eps_slip, g_act_mm)``."""
-    return PenaltyCoulomb(k_n, mu, eps_slip, g_act_mm).nodal_state(X, du, surface_gap, rigid_increment)

@@ -14,7 +14,7 @@ from tkrwear_cli.fem.knee.checkpoint import GaitCheckpoint
 from tkrwear_cli.fem.knee.kinematics import CHANNELS, Kinematics, gait_frames
 from tkrwear_cli.fem.knee.model import KneeGaitModel
 from tkrwear_cli.fem.knee.records import CycleSummary, FrameRecord, KneeGaitResult, _field_arrays
-from tkrwear_cli.loading.gait import iso14243_3
+from tkrwear_cli.loading.cycle import gait_cycle
 
 
 @dataclass
@@ -77,7 +77,7 @@ def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cyc
     n_frames = n_frames or cfg.gait.n_frames
     fr = frames if frames is not None else gait_frames(cfg, n_frames)
     if frames is None:  # seat at the 0 % frame of the cycle
-        w0 = iso14243_3(n_frames).at(0.0)
+        w0 = gait_cycle(cfg.gait, n_frames).at(0.0)
         kin0 = Kinematics(*(float(w0[c]) for c in CHANNELS))
     else:  # seat at neutral kinematics with 10 % of the first frame's load
         kin0 = Kinematics(0.0, fr[0][1].axial_force_n * 0.1, 0.0, 0.0)

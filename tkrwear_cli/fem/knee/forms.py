@@ -14,7 +14,7 @@ import ufl
 from dolfinx import fem
 from mpi4py import MPI
 
-from tkrwear_cli.contact.penalty import tangential_slip
+from tkrwear_cli.contact.penalty import PenaltyCoulomb, tangential_slip
 from tkrwear_cli.contact.surfaces import Plane
 from tkrwear_cli.fem.mandel import strain_mandel, tangent_matrix
 from tkrwear_cli.geometry.rigid_parts import Intersection, RoundedRectWall
@@ -22,14 +22,15 @@ from tkrwear_cli.geometry.rigid_parts import Intersection, RoundedRectWall
 G_ACT = 1e-6  #: mm, gap below which the penalty is active (seated faces at g = 0 are active)
 
 
+def contact_law(k_n, mu, eps) -> PenaltyCoulomb:
+    """The knee's contact law: penalty + regularised Coulomb, active for g < G_ACT (the forms and
+    the written fields both use it, :mod:`tkrwear_cli.contact.penalty`)."""
+    return PenaltyCoulomb(k_n, mu, eps, G_ACT)
+
+
 def _penalty_traction(g, n, u, u_old, dc, k_n, mu, eps):
-    """Penalty + regularised Coulomb (law of contact/penalty.py), active for g < G_ACT."""
-    p = k_n * ufl.conditional(ufl.lt(g, G_ACT), G_ACT - g, 0.0)
-    t = p * n
-    if mu > 0:
-        s_t = tangential_slip(u, u_old, n, dc)
-        t = t - mu * p * s_t / ufl.sqrt(ufl.dot(s_t, s_t) + eps**2)
-    return t
+    """Traction of :func:`contact_law` at gap g, normal n (UFL)."""
+    return contact_law(k_n, mu, eps).traction_ufl(g, n, tangential_slip(u, u_old, n, dc) if mu > 0 else None)
 
 
 def _tray_gap_ufl(piece, X, ramp, interference):

@@ -14,7 +14,6 @@ import numpy as np
 import ufl
 
 from tkrwear_cli.config.knee import KneeRunConfig
-from tkrwear_cli.loading.gait import iso14243_3
 
 CHANNELS = ("flexion_deg", "axial_force_n", "ap_displacement_mm", "ie_rotation_deg")
 
@@ -109,11 +108,10 @@ class PosedCondyle:
 
 def gait_frames(cfg: KneeRunConfig, n_frames: int) -> list[tuple[float, Kinematics]]:
     """(percent, Kinematics) of frames 1..n of a cycle (the last one is 100 % = 0 %)."""
-    from tkrwear_cli.loading.gait import scaled
+    from tkrwear_cli.loading.cycle import gait_cycle, require_displacement_control
 
-    g = cfg.gait
-    w = scaled(iso14243_3(n_frames), {"axial_force_n": g.axial_force_scale, "ie_rotation_deg": g.ie_rotation_scale,
-                                      "ap_displacement_mm": g.ap_displacement_scale})
+    require_displacement_control(cfg.gait, "the deformable knee gait")
+    w = gait_cycle(cfg.gait, n_frames)  # gait.waveform or gait.csv_path, with the test-condition factors
     out = []
     for k in range(1, n_frames + 1):
         p = 100.0 * k / n_frames

@@ -8,7 +8,7 @@ import numpy as np
 from dolfinx import fem
 from mpi4py import MPI
 
-from tkrwear_cli.contact.penalty import nodal_contact_state
+from tkrwear_cli.fem.knee.forms import contact_law
 from tkrwear_cli.fem.knee.kinematics import Kinematics
 
 
@@ -68,8 +68,8 @@ class Measures:
             pose_new = self.pose(self.kin, j)
             pose_old = (kin_start.psi, kin_start.phi, kin_start.ty, par_start[j], par_start[2])
             dc = cond.rigid_increment_np(X, pose_old, pose_new)
-            st = nodal_contact_state(X, ua - u_art0, lambda Y: cond.gap_np(Y, *pose_new), self.k_n,
-                                     self.mu_a, self.eps, dc)
+            st = contact_law(self.k_n, self.mu_a, self.eps).nodal_state(
+                X, ua - u_art0, lambda Y: cond.gap_np(Y, *pose_new), dc)
             if best is None:
                 best = list(st)
             else:
@@ -80,7 +80,7 @@ class Measures:
                             "shear_traction_mpa": best[3], "displacement_mm": ua}
         Xb = self.s_back.points_mm + ub
         plane = self.tray_pieces[0]
-        st = nodal_contact_state(Xb, ub - u_back0, plane.gap_np, self.k_n, self.mu_b, self.eps, np.zeros(3))
+        st = contact_law(self.k_n, self.mu_b, self.eps).nodal_state(Xb, ub - u_back0, plane.gap_np, np.zeros(3))
         out["backside"] = {"gap_mm": st[0], "pressure_mpa": st[1], "slip_mm": st[2],
                            "shear_traction_mpa": st[3], "displacement_mm": ub}
         rb, rp = self._u_ref

@@ -51,6 +51,7 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
                 gmsh.open(str(msh_path))
             md = dgmsh.model_to_mesh(gmsh.model, comm, 0, gdim=3)
         self.msh, ft = md.mesh, md.facet_tags
+        self.facet_tags = ft
         msh = self.msh
         self.comm = comm
         self.material = make_material(cfg.material.name)
