@@ -123,3 +123,22 @@ def test_one_gait_builder_scales_and_reads_csv(tmp_path):
     write_waveform_csv(iso14243_3(50), csv)
     g2 = SimpleNamespace(**{**vars(g), "csv_path": str(csv), "axial_force_scale": 1.0, "ie_rotation_scale": 1.0})
     np.testing.assert_allclose(gait_cycle(g2).channels["flexion_deg"], ref.channels["flexion_deg"], atol=0.5)
+
+
+def test_deformable_gait_frames_follow_the_csv_waveform(tmp_path):
+    """The deformable gait used to ignore gait.csv_path and gait.waveform: its frames now come from
+    the one gait builder."""
+    import dolfinx_solver  # noqa: F401
+    from tkrwear_cli.config.knee import KneeRunConfig
+    from tkrwear_cli.fem.knee import gait_frames
+    from tkrwear_cli.loading.gait import iso14243_3, scaled, write_waveform_csv
+
+    csv = tmp_path / "half_load.csv"
+    write_waveform_csv(scaled(iso14243_3(100), {"axial_force_n": 0.5}), csv)
+    base = gait_frames(KneeRunConfig(), 12)
+    half = gait_frames(KneeRunConfig.model_validate({"gait": {"csv_path": str(csv)}}), 12)
+    for (p0, k0), (p1, k1) in zip(base, half):
+        assert p0 == p1
+        assert k1.axial_force_n == pytest.approx(0.5 * k0.axial_force_n, rel=0.02, abs=5.0)
+    with pytest.raises(Exception, match="force controlled"):
+        gait_frames(KneeRunConfig.model_validate({"gait": {"waveform": "iso14243_1"}}), 12)
