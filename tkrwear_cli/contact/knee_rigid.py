@@ -87,7 +87,7 @@ from tkrwear_cli.errors import ConvergenceError, TkrwearError
 from tkrwear_cli.geometry.rigid_parts import femoral_component
 from tkrwear_cli.geometry.tags import SurfaceTag
 from tkrwear_cli.io.meshfiles import read_mesh
-from tkrwear_cli.wear.frames import SurfaceFrames, nodal_areas
+from tkrwear_cli.wear.frames import SurfaceFrames, nodal_areas, surface_frames
 
 #: width (mm) of the linear ramp that replaces a law's step at first contact (J2-RB)
 FIRST_CONTACT_RAMP_MM = 1e-5
@@ -555,11 +555,8 @@ class KneeRigidResult:
     poses: tuple = field(default=(), repr=False)  #: the solved FemurPose of each frame
 
     def surface_frames(self) -> SurfaceFrames:
-        """The fields as :class:`SurfaceFrames` (slip and shear as (AP = y, ML = x))."""
-        f = self.fields
-        return SurfaceFrames(pressure_mpa=f["pressure_mpa"], slip_mm=f["slip_mm"][..., [1, 0]],
-                             nodal_area_mm2=f["nodal_area_mm2"],
-                             shear_traction_mpa=f["shear_traction_mpa"][..., [1, 0]])
+        """The fields as :class:`SurfaceFrames` (:func:`tkrwear_cli.wear.frames.surface_frames`)."""
+        return surface_frames(self.fields)
 
     def meta_json(self) -> str:
         return json.dumps(self.meta)

@@ -289,3 +289,18 @@ def write_measured(data: MeasuredData, path: str | os.PathLike) -> None:
             )
         )
     write_text(path, "\n".join(lines) + "\n")
+
+
+def interval_means(measured: MeasuredData, surface: str | None = None) -> dict:
+    """Implant means per cell: ``{(surface, condition, start_mc, end_mc): (mean, sd, n)}`` (mm^3).
+
+    Bounds are rounded to 1e-9 Mc in the keys; ``sd`` is the sample SD over implants (0 for one
+    implant); ``surface`` restricts the rows. The one place interval means are formed from a file.
+    """
+    groups: dict = {}
+    for s, c, a, b, v in zip(measured.surface, measured.condition, measured.interval_start_mc,
+                             measured.interval_end_mc, measured.volume_mm3):
+        if surface is None or s == surface:
+            groups.setdefault((str(s), str(c), round(float(a), 9), round(float(b), 9)), []).append(float(v))
+    return {k: (float(np.mean(v)), float(np.std(v, ddof=1)) if len(v) > 1 else 0.0, len(v))
+            for k, v in sorted(groups.items())}

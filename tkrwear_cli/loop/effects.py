@@ -33,6 +33,11 @@ import numpy as np
 from scipy import optimize
 
 from tkrwear_cli.loop.predictions import LoopData
+from tkrwear_cli.loop.terms import (
+    run_in_term, wear_in_term, drift_term, surface_term, surfaces_present, geo_ref, covariate_availability,
+    pressure_term, cross_shear_term, surface_mean_refs, fluid_term, creep_term, needs_intervals,
+    needs_measurement,
+)
 
 MECHANISMS = (
     "calibration",
@@ -77,11 +82,6 @@ class EffectFit:
 LEVEL_PARAMS = tuple(
     Param(f"level_{s}", "1", 0.01, 100.0, (1.0,), f"{s} level factor fitted with the term, on top of the calibration", 1.0)
     for s in ("articular", "backside"))
-
-
-def _interval_mean_exp(s, e, n0):
-    """:math:`\\frac{1}{N_e-N_s}\\int_{N_s}^{N_e} e^{-N/N_0} dN = \\frac{N_0}{N_e-N_s}(e^{-N_s/N_0}-e^{-N_e/N_0})`."""
-    return n0 / (e - s) * (np.exp(-s / n0) - np.exp(-e / n0))
 
 
 @dataclass(frozen=True)
@@ -219,101 +219,6 @@ class Effect:
         return np.sqrt(np.maximum(np.diag(cov), 0.0))
 
 
-# --- terms -------------------------------------------------------------------------------------
-
-def _run_in_term(v, rows, refs):
-    return v["f_inf"] * (1.0 + v["a"] * _interval_mean_exp(rows.interval_start_mc, rows.interval_end_mc, v["n0_mc"]))
-
-
-def _wear_in_term(v, rows, refs):
-    return v["f_inf"] * (1.0 - v["a"] * _interval_mean_exp(rows.interval_start_mc, rows.interval_end_mc, v["n0_mc"]))
-
-
-def _drift_term(v, rows, refs):
-    s, e, b = rows.interval_start_mc, rows.interval_end_mc, v["beta_per_mc"]
-    if abs(b) < 1e-9:
-        mean_exp = np.ones_like(s)
-    else:
-        mean_exp = (np.exp(b * e) - np.exp(b * s)) / (b * (e - s))
-    return v["f0"] * mean_exp
-
-
-def _surface_term(v, rows, refs):
-    return np.where(rows.backside, v["factor_backside"], v["factor_articular"])
-
-
-def _surfaces_present(rows):
-    return tuple(f"factor_{s}" for s in ("articular", "backside") if np.any(rows.surface == s))
-
-
-def _geo_ref(cov):
-    def make(rows, base):
-        x = getattr(rows, cov)
-        ok = np.isfinite(x) & (x > 0)
-        return {f"{cov}_ref": float(np.exp(np.average(np.log(x[ok]), weights=rows.weight[ok])))}
-    return make
-
-
-def _covariate_availability(cov):
-    def check(rows):
-        x = getattr(rows, cov)
-        if not np.all(np.isfinite(x)):
-            return f"covariate {cov} not given for every row (predict/intervals.csv)"
-        if np.any(x <= 0):
-            return f"covariate {cov} has values <= 0; a power law needs > 0"
-        if np.ptp(np.log(x)) < 0.01:
-            return f"covariate {cov} does not vary between rows: its exponent is not identifiable"
-        if len(np.unique(rows.condition)) < 2:
-            # within one test condition the covariate changes only as the geometry wears, i.e.
-            # with cycles: its exponent would be a cycle dependence under another name
-            return (f"covariate {cov} varies only with cycles (one test condition): not separable from "
-                    f"cycle dependence; needs several conditions")
-        return None
-    return check
-
-
-def _pressure_term(v, rows, refs):
-    return v["f_ref"] * (rows.mean_pressure_mpa / refs["mean_pressure_mpa_ref"]) ** v["b"]
-
-
-def _cross_shear_term(v, rows, refs):
-    cs = np.maximum(rows.mean_cross_shear, 1e-6)
-    return v["f_ref"] * (cs / refs["mean_cross_shear_ref"]) ** v["c"]
-
-
-def _surface_mean_refs(rows, base):
-    return {f"mean_pred_{s}_mm3": float(np.mean(base[rows.surface == s])) for s in np.unique(rows.surface)}
-
-
-def _surface_scale(rows, refs):
-    return np.where(rows.backside, refs.get("mean_pred_backside_mm3", np.nan), refs.get("mean_pred_articular_mm3", np.nan))
-
-
-def _fluid_term(v, rows, refs):
-    s, e = rows.interval_start_mc, rows.interval_end_mc
-    frac = np.exp(-s / v["tau_mc"]) - np.exp(-e / v["tau_mc"])
-    return np.where(rows.measurement == "gravimetric", -v["u_rel"] * _surface_scale(rows, refs) * frac, 0.0)
-
-
-def _creep_term(v, rows, refs):
-    s, e = rows.interval_start_mc, rows.interval_end_mc
-    shape = np.log1p(e / v["nc_mc"]) - np.log1p(s / v["nc_mc"])
-    return np.where(rows.measurement == "dimensional", v["c_rel"] * _surface_scale(rows, refs) * shape, 0.0)
-
-
-def _needs_intervals(k):
-    def check(rows):
-        n = len(np.unique(np.round(rows.interval_start_mc, 9)))
-        return None if n >= k else f"{n} distinct intervals; a {k}-parameter cycle law needs at least {k}"
-    return check
-
-
-def _needs_measurement(kind):
-    def check(rows):
-        return None if np.any(rows.measurement == kind) else f"no {kind} rows"
-    return check
-
-
 _LIT_CYCLES = (
     "seed thesis Sec. 4.4: k_A and k_B rise from 0 to 2 Mc and fall from 2.5 to 3 Mc (Tables 10-11)",
     "seed thesis Sec. 4.5: Dressler et al. [100], strain hardening in the sliding direction lowers the wear "
@@ -336,8 +241,8 @@ EFFECTS: dict[str, Effect] = {
         physics="run-in: machining marks and asperities of the new insert wear off and the PE surface strain-"
                 "hardens along the principal sliding direction, so the wear rate starts high and decays",
         literature=_LIT_CYCLES,
-        term=_run_in_term,
-        availability=_needs_intervals(3),
+        term=run_in_term,
+        availability=needs_intervals(3),
     ),
     "wear_in": Effect(
         name="wear_in",
@@ -353,8 +258,8 @@ EFFECTS: dict[str, Effect] = {
         physics="wear-in: the wear rate rises to a steady state as the counterface roughens (third-body scratching "
                 "of CoCr), the transfer film forms and the contact wears into conformity",
         literature=_LIT_CYCLES,
-        term=_wear_in_term,
-        availability=_needs_intervals(3),
+        term=wear_in_term,
+        availability=needs_intervals(3),
     ),
     "cycle_drift": Effect(
         name="cycle_drift",
@@ -369,8 +274,8 @@ EFFECTS: dict[str, Effect] = {
         physics="progressive change of the wear rate with no steady state within the test: continued counterface "
                 "roughening (rate up) or progressive surface cross-linking/orientation hardening (rate down)",
         literature=_LIT_CYCLES,
-        term=_drift_term,
-        availability=_needs_intervals(2),
+        term=drift_term,
+        availability=needs_intervals(2),
     ),
     "calibration": Effect(
         name="calibration",
@@ -391,8 +296,8 @@ EFFECTS: dict[str, Effect] = {
             "seed thesis Sec. 4.4: k_A/k_B about 424, explained by wear modes (errata item 9)",
             "seed thesis Sec. 3.1: McNulty et al. [65], about 20 % of gravimetric wear on the backside",
         ),
-        term=_surface_term,
-        active=_surfaces_present,
+        term=surface_term,
+        active=surfaces_present,
     ),
     "pressure_power": Effect(
         name="pressure_power",
@@ -412,9 +317,9 @@ EFFECTS: dict[str, Effect] = {
             "cross-shear",
             "literature.md: Dreyer et al. 2023, FE with cross-shear- and pressure-dependent wear",
         ),
-        term=_pressure_term,
-        make_refs=_geo_ref("mean_pressure_mpa"),
-        availability=_covariate_availability("mean_pressure_mpa"),
+        term=pressure_term,
+        make_refs=geo_ref("mean_pressure_mpa"),
+        availability=covariate_availability("mean_pressure_mpa"),
     ),
     "cross_shear_power": Effect(
         name="cross_shear_power",
@@ -433,9 +338,9 @@ EFFECTS: dict[str, Effect] = {
             "literature.md: Turell, wear peaks at aspect ratio 0.3 and falls for linear tracking",
             "literature.md: Abdelgaied et al. 2018 (PMC5776076), cross-shear-dependent wear coefficient",
         ),
-        term=_cross_shear_term,
-        make_refs=_geo_ref("mean_cross_shear"),
-        availability=_covariate_availability("mean_cross_shear"),
+        term=cross_shear_term,
+        make_refs=geo_ref("mean_cross_shear"),
+        availability=covariate_availability("mean_cross_shear"),
     ),
     "fluid_uptake": Effect(
         name="fluid_uptake",
@@ -454,9 +359,9 @@ EFFECTS: dict[str, Effect] = {
             "37 C); dynamically loaded soak controls absorb more fluid than unloaded ones (WTC 2005 abstract)",
             "seed thesis Sec. 3.1: incremental gravimetric measurements every 0.5 Mc",
         ),
-        term=_fluid_term,
-        make_refs=_surface_mean_refs,
-        availability=_needs_measurement("gravimetric"),
+        term=fluid_term,
+        make_refs=surface_mean_refs,
+        availability=needs_measurement("gravimetric"),
     ),
     "creep_log": Effect(
         name="creep_log",
@@ -476,9 +381,9 @@ EFFECTS: dict[str, Effect] = {
             "seed thesis eq. (18) and errata item 5: log-time creep law",
             "literature.md: Dreyer et al. 2023, FE with creep reproduced the simulator",
         ),
-        term=_creep_term,
-        make_refs=_surface_mean_refs,
-        availability=_needs_measurement("dimensional"),
+        term=creep_term,
+        make_refs=surface_mean_refs,
+        availability=needs_measurement("dimensional"),
     ),
 }
 

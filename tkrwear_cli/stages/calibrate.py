@@ -90,7 +90,7 @@ def read_pin_on_disk(path: Path):
     return targets, comments, table
 
 
-def _measured_means(path: Path, surface: str = "articular"):
+def _surface_interval_rows(path: Path, surface: str = "articular"):
     """The measured rows and, per interval of ``surface``, the implants' mean and SD."""
     from tkrwear_cli.io.measured import read_commented_csv, read_measured
 
@@ -104,14 +104,10 @@ def _measured_means(path: Path, surface: str = "articular"):
     if len(conds) > 1:
         raise TkrwearError(f"{path}: {surface} rows under {len(conds)} conditions ({', '.join(conds)}); "
                            f"expected one condition per calibration file")
-    groups: dict = {}
-    for a, b, v in zip(m.interval_start_mc[art], m.interval_end_mc[art], m.volume_mm3[art]):
-        groups.setdefault((round(float(a), 9), round(float(b), 9)), []).append(float(v))
-    keys = sorted(groups)
-    rows = [{"interval_start_mc": a, "interval_end_mc": b, "n_implants": len(groups[(a, b)]),
-             "measured_mean_mm3": float(np.mean(groups[(a, b)])),
-             "measured_sd_mm3": float(np.std(groups[(a, b)], ddof=1)) if len(groups[(a, b)]) > 1 else 0.0}
-            for a, b in keys]
+    from tkrwear_cli.io.measured import interval_means
+
+    rows = [{"interval_start_mc": a, "interval_end_mc": b, "n_implants": n, "measured_mean_mm3": mean,
+             "measured_sd_mm3": sd} for (_, _, a, b), (mean, sd, n) in interval_means(m, surface).items()]
     for r in rows:
         if r["measured_mean_mm3"] <= 0:
             raise TkrwearError(f"{path}: {surface} interval {r['interval_start_mc']}-{r['interval_end_mc']} Mc has mean "
@@ -218,9 +214,9 @@ def _knee_inputs(run_dir, data, overrides):
     """The knee run's config, the articular frames of simulate, the measured means and the
     input records (mesh config and mesh, simulate summary and fields): the --measured modes."""
     from tkrwear_cli.stages.knee import read_fields
-    from tkrwear_cli.stages.mesh import CONFIG_FILE, MESH_FILE
-    from tkrwear_cli.stages.simulate import upstream_config
-    from tkrwear_cli.wear.evolution import surface_frames
+    from tkrwear_cli.stages.runconfig import CONFIG_FILE, MESH_FILE
+    from tkrwear_cli.stages.runconfig import upstream_config
+    from tkrwear_cli.wear.frames import surface_frames
 
     man = read_manifest(run_dir, "mesh")
     sim_man = read_manifest(run_dir, "simulate")
@@ -230,7 +226,7 @@ def _knee_inputs(run_dir, data, overrides):
     fields_path = run_dir / "simulate" / "fields_articular.npz"
     if not fields_path.is_file():
         raise TkrwearError(f"{fields_path}: missing; rerun `tkrwear simulate` on this run directory")
-    m, rows = _measured_means(data)
+    m, rows = _surface_interval_rows(data)
     frames = surface_frames(read_fields(fields_path))
     inputs = input_records(run_dir, man, [MESH_FILE, CONFIG_FILE]) + \
         input_records(run_dir, sim_man, ["summary.json", "fields_articular.npz"])
@@ -278,7 +274,7 @@ def _run_knee(run_dir, data, overrides, progress, n_grid, decades):
     """energy_mo on every surface the data and the simulate fields hold (docs/calibrate.md)."""
     from tkrwear_cli.config.load import config_to_dict
     from tkrwear_cli.stages.knee import read_fields
-    from tkrwear_cli.wear.evolution import surface_frames
+    from tkrwear_cli.wear.frames import surface_frames
     from tkrwear_cli.wear.laws import EnergyMOParams
 
     cfg, frames, fields_path, m, rows, inputs = _knee_inputs(run_dir, data, overrides)
@@ -290,7 +286,7 @@ def _run_knee(run_dir, data, overrides, progress, n_grid, decades):
     back = run_dir / "simulate" / "fields_backside.npz"
     has_back = bool((m.surface == "backside").any())
     if has_back and back.is_file():
-        _, rows_by["backside"] = _measured_means(data, "backside")
+        _, rows_by["backside"] = _surface_interval_rows(data, "backside")
         fits["backside"] = _fit_surface(cfg, surface_frames(read_fields(back)), rows_by["backside"], "backside",
                                         n_grid, decades, m_held=fits["articular"]["m_mc_n_per_mm"])
         inputs = inputs + input_records(run_dir, read_manifest(run_dir, "simulate"), ["fields_backside.npz"])
@@ -365,8 +361,8 @@ def _run_pin(run_dir, data, overrides, progress):
     config, inputs = {"overrides": list(overrides)}, []
     if (run_dir / "mesh" / "manifest.json").is_file():
         from tkrwear_cli.config.load import config_to_dict
-        from tkrwear_cli.stages.mesh import CONFIG_FILE
-        from tkrwear_cli.stages.simulate import effective_config
+        from tkrwear_cli.stages.runconfig import CONFIG_FILE
+        from tkrwear_cli.stages.runconfig import effective_config
 
         man = read_manifest(run_dir, "mesh")
         cfg = effective_config(run_dir, overrides)

@@ -89,9 +89,9 @@ def _kinematic_conditions(run_dir: Path, man: dict, rows, progress) -> dict:
 
     from tkrwear_cli.loop.next_test import BUILTIN_KINEMATIC
     from tkrwear_cli.stages.knee import knee_fields, unworn_from_simulate
-    from tkrwear_cli.stages.mesh import MESH_FILE
-    from tkrwear_cli.stages.predict import make_law_factory
-    from tkrwear_cli.stages.simulate import upstream_config, with_overrides
+    from tkrwear_cli.stages.runconfig import MESH_FILE
+    from tkrwear_cli.wear.factory import law_factory
+    from tkrwear_cli.stages.runconfig import upstream_config, with_overrides
     from tkrwear_cli.wear.evolution import frozen_interval_volume_mm3
 
     cfg = upstream_config(run_dir, [], stage="predict")
@@ -105,7 +105,7 @@ def _kinematic_conditions(run_dir: Path, man: dict, rows, progress) -> dict:
         cached = unworn_from_simulate(run_dir, c)
         chain = {"state": cached[2]} if cached is not None else None
         fields, _, _ = knee_fields(c, msh, chain=chain, progress=None)
-        law = make_law_factory(c, k)
+        law = law_factory(c.wear, c.contact, k)
         return {s: frozen_interval_volume_mm3(law(s), f, 0.5e6) for s, f in fields.items()
                 if s in set(rows.surface)}
 

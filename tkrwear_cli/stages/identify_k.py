@@ -17,8 +17,8 @@ import numpy as np
 from tkrwear_cli.errors import TkrwearError
 from tkrwear_cli.io.atomic import write_json
 from tkrwear_cli.stages.common import SUMMARY, building, input_records, read_manifest, sha256, write_manifest
-from tkrwear_cli.stages.mesh import CONFIG_FILE, MESH_FILE
-from tkrwear_cli.stages.simulate import upstream_config
+from tkrwear_cli.stages.runconfig import CONFIG_FILE, MESH_FILE
+from tkrwear_cli.stages.runconfig import upstream_config
 
 THESIS_K = {"articular": (1.03e-7, 0.22e-7), "backside": (2.43e-10, 0.52e-10)}  # seed Tables 10-11, for comparison
 
@@ -53,7 +53,8 @@ def _implant_chain(cfg, run_dir: Path, imp: str, by_surface: dict, unworn: dict,
     ``tmp/worn_<implant>_<j>.msh`` and returns the k rows.
     """
     from tkrwear_cli.stages.knee import knee_fields
-    from tkrwear_cli.wear.evolution import SURFACE_TAGS, surface_frames, wall_nodes
+    from tkrwear_cli.wear.evolution import SURFACE_TAGS, wall_nodes
+    from tkrwear_cli.wear.frames import surface_frames
     from tkrwear_cli.wear.geometry_update import (
         read_tagged_msh, surface_normals, volume_lost_mm3, worn_mesh, write_worn_msh,
     )

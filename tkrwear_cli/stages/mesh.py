@@ -8,10 +8,9 @@ from pathlib import Path
 from tkrwear_cli.config.load import apply_overrides, config_kind, config_to_dict, read_toml, validate
 from tkrwear_cli.io.atomic import write_json
 from tkrwear_cli.io.meshfiles import read_mesh
+from tkrwear_cli.stages.runconfig import CONFIG_FILE, MESH_FILE
 from tkrwear_cli.stages.common import SUMMARY, building, external_file_records, file_record, write_manifest
 
-MESH_FILE = "part.msh"
-CONFIG_FILE = "config.json"
 
 
 def run_mesh(config_path: Path, run_dir: Path, overrides: list[str] | None = None, progress=print) -> dict:

@@ -17,7 +17,7 @@ import numpy as np
 from tkrwear_cli.errors import TkrwearError
 from tkrwear_cli.geometry.tags import SurfaceTag
 from tkrwear_cli.wear.creep import creep_depth_mm
-from tkrwear_cli.wear.frames import SurfaceFrames
+from tkrwear_cli.wear.frames import SurfaceFrames, surface_frames
 from tkrwear_cli.wear.laws import cross_shear
 from tkrwear_cli.wear.geometry_update import (
     depth_volume_mm3, read_tagged_msh, surface_normals, volume_lost_mm3, worn_mesh, write_stl, write_worn_msh,
@@ -40,14 +40,6 @@ def cross_shear_mean(frames: SurfaceFrames) -> float:
     """Frictional-work-weighted mean over nodes of the cross-shear ratio (seed eq. 3)."""
     w = frames.ps_mpa_mm().sum(axis=0) * frames.nodal_area_mm2
     return float(np.sum(w * cross_shear(frames)) / w.sum()) if w.sum() > 0 else 0.0
-
-
-def surface_frames(fields: dict) -> SurfaceFrames:
-    """docs/fields.md arrays -> ``SurfaceFrames`` with in-plane (AP = y, ML = x) vectors."""
-    slip = np.asarray(fields["slip_mm"])[..., [1, 0]]
-    shear = fields.get("shear_traction_mpa")
-    shear = None if shear is None else np.asarray(shear)[..., [1, 0]]
-    return SurfaceFrames(np.asarray(fields["pressure_mpa"]), slip, np.asarray(fields["nodal_area_mm2"]), shear)
 
 
 @dataclass
@@ -164,3 +156,27 @@ def frozen_interval_volume_mm3(law, fields: dict, cycles: float) -> float:
     frames = surface_frames(fields)
     d, _ = law.depth(frames, law.initial_state(frames), cycles)
     return float(np.dot(d, frames.nodal_area_mm2))
+
+
+def interval_rows(records: list, per: int) -> list[dict]:
+    """Group update records into intervals of ``per`` updates, per surface (the weighing intervals).
+
+    Each row: ``surface``, ``interval_start_mc``, ``interval_end_mc``, ``predicted_mm3`` (sum of the
+    nodal depth x area volumes), ``predicted_mesh_mm3``, ``creep_volume_mm3``, ``max_wear_depth_mm``
+    and the mean ``mean_pressure_mpa``, ``mean_cross_shear`` and ``sliding_distance_mm`` of its updates.
+    """
+    rows = []
+    for s in sorted(records[0].surfaces):
+        for j in range(0, len(records), per):
+            grp = records[j:j + per]
+            r = [g.surfaces[s] for g in grp]
+            rows.append({
+                "surface": s, "interval_start_mc": grp[0].start_mc, "interval_end_mc": grp[-1].end_mc,
+                "predicted_mm3": sum(x["wear_volume_depth_mm3"] for x in r),
+                "predicted_mesh_mm3": sum(x["wear_volume_mesh_mm3"] for x in r),
+                "creep_volume_mm3": sum(x["creep_volume_mm3"] for x in r),
+                "max_wear_depth_mm": max(x["max_wear_depth_mm"] for x in r),
+                "mean_pressure_mpa": float(np.mean([x["mean_pressure_mpa"] for x in r])),
+                "mean_cross_shear": float(np.mean([x["mean_cross_shear"] for x in r])),
+                "sliding_distance_mm": float(np.mean([x["sliding_distance_mm"] for x in r]))})
+    return rows

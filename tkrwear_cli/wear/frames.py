@@ -179,3 +179,11 @@ def archard_k(volume_mm3: float, frames: SurfaceFrames, cycles: float) -> float:
     if denom_nmm <= 0:
         raise TkrwearError("archard_k: frames: expected some sliding under pressure, sum S p A is 0 N mm")
     return v / (n * denom_nmm) * NMM_PER_NM
+
+
+def surface_frames(fields: dict) -> "SurfaceFrames":
+    """docs/fields.md arrays -> ``SurfaceFrames`` with in-plane (AP = y, ML = x) vectors."""
+    slip = np.asarray(fields["slip_mm"])[..., [1, 0]]
+    shear = fields.get("shear_traction_mpa")
+    shear = None if shear is None else np.asarray(shear)[..., [1, 0]]
+    return SurfaceFrames(np.asarray(fields["pressure_mpa"]), slip, np.asarray(fields["nodal_area_mm2"]), shear)
