@@ -8,7 +8,7 @@ one (cumulative over the 3 Mc). Volumes are `predicted_mm3` (sum of nodal depth 
 
 `predict` refuses X = 1.0 (its 0.5 Mc weighing interval must be a whole number of updates);
 the script records that refusal and computes X = 1.0 with the same building blocks in-process
-(`upstream_config`, `make_law_factory`, `knee_fields`, `evolve`, as `run_predict` calls them).
+(`upstream_config`, `law_factory`, `knee_fields`, `evolve`, as `run_predict` calls them).
 Per-interval volumes are compared on 1 Mc intervals (all X) and on 0.5 Mc intervals (X <= 0.5).
 Writes benchmarks/out/update_interval.{csv,md}.
 """
