@@ -222,8 +222,11 @@ def _plots(result: dict, folder: Path) -> list[str]:
             ax.plot(x[~out], y[~out], "o", ms=4, alpha=0.6)
             if out.any():
                 ax.plot(x[out], np.clip(y[out], -clip, clip), "r^", ms=6)
-                ax.annotate(f"{out.sum()} rows beyond +-{clip:g} % (up to {y[np.argmax(np.abs(y))]:+.3g} %)",
-                            (0.02, 0.92), xycoords="axes fraction", fontsize=7, color="r")
+                worst = np.argsort(-np.abs(y))[:3]
+                named = "; ".join(f"implant {rs[k]['implant']} {rs[k]['interval_start_mc']:g}-"
+                                  f"{rs[k]['interval_end_mc']:g} Mc {y[k]:+.3g} %" for k in worst if out[k])
+                ax.annotate(f"{out.sum()} rows beyond +-{clip:g} % (clipped), largest: {named}",
+                            (0.02, 0.92), xycoords="axes fraction", fontsize=6, color="r", wrap=True)
             ax.axhline(0, color="0.5", lw=0.8)
             ax.set_ylim(-clip * 1.08, clip * 1.08)
             ax.set_title(f"{s}: residual, {title}")
