@@ -185,6 +185,9 @@ def run_diagnose(measured: MeasuredData, predictions: Predictions, effects=None,
             conds[f"cycles_to_{targets.interval_end_mc.max():g}_mc"] = (
                 targets.subset(beyond), tbase[beyond],
                 f"continue the test beyond {band['last_measured_mc']:g} Mc to {targets.interval_end_mc.max():g} Mc")
+        for c in sorted(set(predictions.condition) - set(rows.condition)):  # the config's conditions, predicted
+            t, b = target_rows(predictions, c, meas_kind, surfaces)
+            conds[f"condition_{c}"] = (t, b, f"the config's test condition '{c}' (simulated by predict)")
         conds.update((conditions(rows) if callable(conditions) else conditions) or {})
         grp = ambiguous[0]["candidates"]
         cand = {c["name"]: Stack(final.effects + (c["name"],)).fit(rows, base) for c in grp}
