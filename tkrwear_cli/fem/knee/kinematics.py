@@ -14,28 +14,9 @@ import numpy as np
 import ufl
 
 from tkrwear_cli.config.knee import KneeRunConfig
+from tkrwear_cli.geometry.rotations import rx, rz
 
 CHANNELS = ("flexion_deg", "axial_force_n", "ap_displacement_mm", "ie_rotation_deg")
-
-
-def _rz_np(psi):
-    c, s = math.cos(psi), math.sin(psi)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _rx_np(phi):
-    c, s = math.cos(phi), math.sin(phi)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
-def _rz_ufl(psi):
-    c, s = ufl.cos(psi), ufl.sin(psi)
-    return ufl.as_matrix([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _rx_ufl(phi):
-    c, s = ufl.cos(phi), ufl.sin(phi)
-    return ufl.as_matrix([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
 
 
 @dataclass(frozen=True)
@@ -77,28 +58,28 @@ class PosedCondyle:
     def to_femur_ufl(self, X, psi, phi, ty, depth, tx=0.0):
         A = ufl.as_vector(self.A.tolist())
         t = ufl.as_vector([tx, ty, -depth])
-        return ufl.transpose(_rx_ufl(phi)) * (ufl.transpose(_rz_ufl(psi)) * X - A - t) + A
+        return ufl.transpose(rx(phi)) * (ufl.transpose(rz(psi)) * X - A - t) + A
 
     def to_world_ufl(self, xi, psi, phi, ty, depth, tx=0.0):
         A = ufl.as_vector(self.A.tolist())
         t = ufl.as_vector([tx, ty, -depth])
-        return _rz_ufl(psi) * (_rx_ufl(phi) * (xi - A) + A + t)
+        return rz(psi) * (rx(phi) * (xi - A) + A + t)
 
     def gap_ufl(self, X, psi, phi, ty, depth, tx=0.0):
         g, n0 = self.base.gap_ufl(self.to_femur_ufl(X, psi, phi, ty, depth, tx))
-        return g, _rz_ufl(psi) * (_rx_ufl(phi) * n0)
+        return g, rz(psi) * (rx(phi) * n0)
 
     def to_femur_np(self, X, psi, phi, ty, depth, tx=0.0):
         t = np.array([tx, ty, -depth])
-        return ((X @ _rz_np(psi)) - self.A - t) @ _rx_np(phi) + self.A
+        return ((X @ rz(psi)) - self.A - t) @ rx(phi) + self.A
 
     def to_world_np(self, xi, psi, phi, ty, depth, tx=0.0):
         t = np.array([tx, ty, -depth])
-        return ((xi - self.A) @ _rx_np(phi).T + self.A + t) @ _rz_np(psi).T
+        return ((xi - self.A) @ rx(phi).T + self.A + t) @ rz(psi).T
 
     def gap_np(self, X, psi, phi, ty, depth, tx=0.0):
         g, n0 = self.base.gap_np(self.to_femur_np(X, psi, phi, ty, depth, tx))
-        return g, n0 @ (_rz_np(psi) @ _rx_np(phi)).T
+        return g, n0 @ (rz(psi) @ rx(phi)).T
 
     def rigid_increment_np(self, X, pose_old, pose_new):
         """X - (position at the old pose of the femur point now at X), (n, 3)."""
