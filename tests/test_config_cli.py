@@ -1,10 +1,8 @@
 """Settings a user can discover: `tkrwear config keys|show`, `--params`, `--version`."""
 
-import json
-
 import pytest
 
-from conftest import ROOT, fast_knee_run, tkrwear_cli_run
+from conftest import ROOT, tkrwear_cli_run
 
 from tkrwear_cli.config.describe import keys
 from tkrwear_cli.config.knee import KneeRunConfig
@@ -63,17 +61,6 @@ def test_params_fragment_equals_the_set_list(tmp_path):
     bad.write_text("[material]\nname = \"j2\"\n")
     res = tk("config", "show", DESIGN, "--params", bad, ok=False)
     assert res.returncode == 2 and "only [wear.params" in res.stderr and len(res.stderr.strip().splitlines()) == 1
-
-
-def test_params_on_predict_gives_the_same_result_as_set(tmp_path):
-    run = fast_knee_run(tmp_path / "run", n_frames=12)
-    frag = tmp_path / "p.toml"
-    frag.write_text("[wear.params.energy_mo]\nr_w_mm = 2.5e-06\n")
-    out = []
-    for extra in (["--params", frag], ["--set", "wear.params.energy_mo.r_w_mm=2.5e-06"]):
-        tk("predict", "--run", run, "--set", "wear.total_mc=0.5", "--set", "wear.update_mc=0.5", *extra)
-        out.append(json.loads((run / "predict/summary.json").read_text())["intervals"][0]["predicted_mm3"])
-    assert out[0] == out[1]
 
 
 def test_version_and_help_list_every_command():

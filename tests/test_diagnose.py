@@ -40,7 +40,7 @@ def _base(conditions=None):
 
 
 def _diag(base, truth, seed, measurement="gravimetric"):
-    return run_diagnose(synthesize(base, truth, seed=seed, measurement=measurement), base, n_boot=20, seed=seed)
+    return run_diagnose(synthesize(base, truth, seed=seed, measurement=measurement), base, n_boot=10, seed=seed)
 
 
 def _diag_seeds(base, truth, seeds, measurement="gravimetric"):

@@ -134,7 +134,7 @@ def test_surface_frames_validation(j2rb_cycle):
                   nodal_area_mm2=f["nodal_area_mm2"])
     assert np.sum(sf.ps_mpa_mm() * sf.nodal_area_mm2) > 0
     # friction: opposite to the slip, |t| = mu p where the node slides
-    mu = cfg.contact.articular_friction
+    mu = cfg.contact.friction_coefficient
     t, s, p = f["shear_traction_mpa"], f["slip_mm"], f["pressure_mpa"]
     slide = (p > 0) & (np.linalg.norm(s, axis=2) > 0.1)  # regularisation < 1e-6 relative
     np.testing.assert_allclose(np.linalg.norm(t, axis=2)[slide], mu * p[slide], rtol=1e-6)

@@ -21,8 +21,26 @@ def _refused(res, needle):
     assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], res.stderr
 
 
-def test_a_rerun_upstream_stage_makes_its_dependants_refuse(tmp_path):
-    run = fast_knee_run(tmp_path / "run", n_frames=12)
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    return fast_knee_run(tmp_path_factory.mktemp("lineage") / "run", n_frames=12)
+
+
+def test_one_writer_per_run_directory(run):
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from tkrwear_cli.stages.common import run_lock\n"
+         f"with run_lock({str(run)!r}, 'predict'):\n    print('held', flush=True); time.sleep(60)"],
+        stdout=subprocess.PIPE, text=True, env=env_for_subprocess())
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        _refused(tk("simulate", "--run", run, ok=False), f"in use by pid {holder.pid} (tkrwear predict)")
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_a_rerun_upstream_stage_makes_its_dependants_refuse(run, tmp_path):
+    """(also: the dead holder's lock of the test before is gone with it)"""
     tk("predict", "--run", run, "--set", "wear.total_mc=0.5")
     man = json.loads((run / "predict/manifest.json").read_text())
     assert set(man["upstream"]) == {"mesh", "simulate"}
@@ -37,23 +55,8 @@ def test_a_rerun_upstream_stage_makes_its_dependants_refuse(tmp_path):
     _refused(tk("predict", "--run", run, "--set", "wear.total_mc=0.5", ok=False), "rerun `tkrwear simulate`")
 
 
-def test_one_writer_per_run_directory(tmp_path):
-    run = fast_knee_run(tmp_path / "run", n_frames=12)
-    holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from tkrwear_cli.stages.common import run_lock\n"
-         f"with run_lock({str(run)!r}, 'predict'):\n    print('held', flush=True); time.sleep(60)"],
-        stdout=subprocess.PIPE, text=True, env=env_for_subprocess())
-    try:
-        assert holder.stdout.readline().strip() == "held"
-        res = tk("simulate", "--run", run, ok=False)
-        _refused(res, f"in use by pid {holder.pid} (tkrwear predict)")
-    finally:
-        holder.kill()
-        holder.wait()
-    tk("simulate", "--run", run)  # the dead holder's lock is gone with it
-
-
 def test_a_waveform_csv_edited_after_mesh_is_refused(tmp_path):
+    """The mesh stage hashed the CSV; simulate refuses before it solves anything."""
     from tkrwear_cli.loading.gait import iso14243_3, write_waveform_csv
 
     csv = tmp_path / "gait.csv"
@@ -63,5 +66,5 @@ def test_a_waveform_csv_edited_after_mesh_is_refused(tmp_path):
        "--set", "gait.n_frames=12", "--set", f'gait.csv_path="{csv}"')
     man = json.loads((run / "mesh/manifest.json").read_text())
     assert [r["key"] for r in man["external_files"]] == ["gait.csv_path"]
-    csv.write_text(csv.read_text().replace("\n0,", "\n0.0,", 1) + "\n")
+    csv.write_text(csv.read_text() + "\n")
     _refused(tk("simulate", "--run", run, ok=False), "gait.csv_path changed")

@@ -73,38 +73,43 @@ def test_energy_mo_params_are_honoured(run):
     assert s["intervals"][0]["predicted_mm3"] == pytest.approx(v0 * 2.5e-6 / EnergyMOParams().r_w_mm, rel=1e-9)
 
 
-def test_wear_stages_inherit_simulate_settings_and_refuse_a_contradiction(tmp_path):
-    """identify-k and predict used to rebuild the config from the mesh stage, losing simulate's --set."""
-    r = tmp_path / "hyb"
-    tk("mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", r, "--set", 'mesh.level="low"',
-       "--set", 'material.name="rigid_j2rb"', "--set", "gait.n_frames=12")
+def test_wear_stages_inherit_simulate_settings_and_refuse_a_contradiction(run):
+    """identify-k and predict used to rebuild the config from the mesh stage, losing simulate's --set
+    (the last test on the module's run: it re-simulates it)."""
+    r = run
     tk("simulate", "--run", r, "--set", 'material.name="rigid_hybrid"')
     tk("predict", "--run", r, "--set", "wear.total_mc=0.5")
     s = json.loads((r / "predict/summary.json").read_text())
     assert s["material"] == "rigid_hybrid"
     res = tk("predict", "--run", r, "--set", 'material.name="rigid_j2rb"', ok=False)
     _one_line_error(res, "simulate solved with material.name = 'rigid_hybrid'")
-    res = tk("identify-k", "--run", r, "--measured", DATA, "--set", "contact.articular_friction=0.1", ok=False)
-    _one_line_error(res, "simulate solved with contact.articular_friction = 0.04")
+    res = tk("identify-k", "--run", r, "--measured", DATA, "--set", "contact.friction_coefficient=0.1", ok=False)
+    _one_line_error(res, "simulate solved with contact.friction_coefficient = 0.04")
 
 
-def test_cad_tray_mesh_is_refused_by_both_solvers(tmp_path):
+def test_cad_tray_mesh_and_force_control_are_refused(tmp_path):
+    """End to end on the fast path (mesh, then simulate refuses before solving), and the same check
+    for the deformable solver on its config."""
+    from tkrwear_cli.config.knee import KneeRunConfig
+    from tkrwear_cli.errors import TkrwearError
+    from tkrwear_cli.stages.knee import check_solver_settings
+
     stl = tmp_path / "tray.stl"
     stl.write_text("solid t\nendsolid t\n")
+    r = tmp_path / "tray"
+    tk("mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", r, "--set", "mesh.size_contact_mm=2.5",
+       "--set", 'material.name="rigid_j2rb"', "--set", "gait.n_frames=12", "--set", f'cad.tray_mesh="{stl}"')
+    _one_line_error(tk("simulate", "--run", r, ok=False), "cad.tray_mesh")
+    assert not (r / "simulate").exists()
     for mat in ("rigid_j2rb", "j2"):
-        r = tmp_path / mat
-        tk("mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", r, "--set", "mesh.size_contact_mm=2.5",
-           "--set", f'material.name="{mat}"', "--set", "gait.n_frames=12", "--set", f'cad.tray_mesh="{stl}"')
-        _one_line_error(tk("simulate", "--run", r, ok=False), "cad.tray_mesh")
-        assert not (r / "simulate").exists()
-
-
-def test_force_controlled_waveform_is_refused_by_both_solvers(tmp_path):
-    for mat in ("rigid_j2rb", "j2"):
-        r = tmp_path / mat
-        tk("mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", r, "--set", "mesh.size_contact_mm=2.5",
-           "--set", f'material.name="{mat}"', "--set", "gait.n_frames=12", "--set", 'gait.waveform="iso14243_1"')
-        _one_line_error(tk("simulate", "--run", r, ok=False), "force controlled")
+        for extra, needle in (({"cad": {"tray_mesh": str(stl)}}, "cad.tray_mesh"),
+                              ({"gait": {"waveform": "iso14243_1"}}, "force controlled")):
+            cfg = KneeRunConfig.model_validate({"material": {"name": mat}, **extra})
+            with pytest.raises(TkrwearError, match=needle):
+                check_solver_settings(cfg)
+    cfg = KneeRunConfig.model_validate({"material": {"name": "j2"}, "cad": {"femur_mesh": str(stl)}})
+    with pytest.raises(TkrwearError, match="only the rigid-body fast path"):
+        check_solver_settings(cfg)
 
 
 def test_one_gait_builder_scales_and_reads_csv(tmp_path):

@@ -52,7 +52,19 @@ class GaitSection(Section):
 
 
 class KneeContactSection(Section):
-    articular_friction: float = Field(0.04, ge=0, le=1, description="CoCr femur on PE")
+    friction_coefficient: float = Field(0.04, ge=0, le=1, description="Coulomb coefficient of the articular "
+                                        "contact, CoCr femur on PE (the backside's follows contact.tray_finish)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed_key(cls, data):
+        """``articular_friction`` (before this version) is ``friction_coefficient``, the benchmark's name."""
+        if isinstance(data, dict) and "articular_friction" in data:
+            if "friction_coefficient" in data:
+                raise ValueError("give contact.friction_coefficient only (articular_friction is its old name)")
+            data = {**data, "friction_coefficient": data["articular_friction"]}
+            data.pop("articular_friction")
+        return data
     tray_finish: Literal["cocr_polished", "ti_grit_blasted"] = "cocr_polished"
     penalty_factor: float = Field(30.0, gt=0, le=1e4, description="k_n = factor * E / h_contact")
     slip_regularisation_mm: float = Field(1e-4, gt=0, le=0.1)

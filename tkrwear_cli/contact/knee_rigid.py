@@ -64,7 +64,7 @@ surface", as the FE stage) is ``s = x - T_f(T_{f-1}^{-1}(x))`` projected onto th
 tangent plane: minus the femur's rigid-body displacement (relative to the insert) at the
 node. Frame 0 uses the last frame (periodic cycle). The slip is given at every node; the
 shear traction on the insert is ``-mu p s / sqrt(|s|^2 + eps^2)`` (opposite to the slip,
-``mu = contact.articular_friction``, ``eps = contact.slip_regularisation_mm``: the FE
+``mu = contact.friction_coefficient``, ``eps = contact.slip_regularisation_mm``: the FE
 stage's regularised Coulomb law, = ``-mu p s / |s|`` to 1e-6 for slips above 0.1 mm),
 zero where ``p = 0``.
 """
@@ -461,7 +461,7 @@ def simulate_knee_rigid(cfg: KneeRunConfig, msh_path, n_frames: int | None = Non
     ch = wf.channels
     flex, load = ch["flexion_deg"], ch["axial_force_n"]
     ap, ie = ch["ap_displacement_mm"], ch["ie_rotation_deg"]
-    mu = float(cfg.contact.articular_friction)
+    mu = float(cfg.contact.friction_coefficient)
     n = surf.n_nodes
     s2 = cfg.femur.condyle_spacing_mm / 2.0
     ref_pts = np.array([[s2, model.axis[1], model.axis[2]], [-s2, model.axis[1], model.axis[2]]])

@@ -367,7 +367,7 @@ def _run_pin(run_dir, data, overrides, progress):
         man = read_manifest(run_dir, "mesh")
         cfg = effective_config(run_dir, overrides)
         if cfg.kind == "knee":
-            base = replace(base, mu=cfg.contact.articular_friction)
+            base = replace(base, mu=cfg.contact.friction_coefficient)
         config = {**config_to_dict(cfg), "overrides": list(overrides)}
         inputs = input_records(run_dir, man, [CONFIG_FILE])
     elif overrides:

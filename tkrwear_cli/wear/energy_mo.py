@@ -219,7 +219,7 @@ class EnergyMOLaw(WearLaw):
         backside; mu of the surface's counterface."""
         art = surface == "articular"
         return {"mode_mechanism": 1.0 if art else wear.mode_mechanism_backside,
-                "mu": contact.articular_friction if art else contact.backside_friction}
+                "mu": contact.friction_coefficient if art else contact.backside_friction}
 
     @classmethod
     def from_config(cls, params, wear):

@@ -68,7 +68,7 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
         h_c = cfg.mesh.size_contact_mm
         self.k_n = cfg.contact.penalty_factor * E / h_c
         eps = cfg.contact.slip_regularisation_mm
-        mu_a, mu_b = cfg.contact.articular_friction, cfg.contact.backside_friction
+        mu_a, mu_b = cfg.contact.friction_coefficient, cfg.contact.backside_friction
         self.mu_a, self.mu_b, self.eps = mu_a, mu_b, eps
         C = lambda v: fem.Constant(msh, float(v))  # noqa: E731
         # pose constants: now (psi, phi, ty) and at the last converged state
