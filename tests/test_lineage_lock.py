@@ -29,11 +29,14 @@ def run(tmp_path_factory):
 def test_one_writer_per_run_directory(run):
     holder = subprocess.Popen(
         [sys.executable, "-c", "import sys, time; from tkrwear_cli.stages.common import run_lock\n"
-         f"with run_lock({str(run)!r}, 'predict'):\n    print('held', flush=True); time.sleep(60)"],
+         f"with run_lock({str(run)!r}, 'predict'):\n    print('held', flush=True); time.sleep(120)"],
         stdout=subprocess.PIPE, text=True, env=env_for_subprocess())
     try:
         assert holder.stdout.readline().strip() == "held"
+        _refused(tk("predict", "--run", run, ok=False), f"in use by pid {holder.pid} (tkrwear predict)")
+        # a stage that predict reads cannot be re-run under it; a stage that reads the same upstream can run
         _refused(tk("simulate", "--run", run, ok=False), f"in use by pid {holder.pid} (tkrwear predict)")
+        tk("calibrate", "--run", run, "--measured", DATA)
     finally:
         holder.kill()
         holder.wait()

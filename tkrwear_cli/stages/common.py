@@ -23,7 +23,6 @@ from tkrwear_cli.io.atomic import write_json
 
 MANIFEST = "manifest.json"
 SUMMARY = "summary.json"
-LOCK = ".tkrwear.lock"
 
 #: run directory -> {stage: sha256 of its manifest} of the upstream manifests this process read
 _READ: dict = {}
@@ -173,39 +172,66 @@ def _rank() -> int:
     return 0
 
 
+def _running(run_dir: Path, name: str) -> str:
+    """The running stages that hold ``name`` (its writer or a reader), as ``pid N (tkrwear S)``."""
+    import fcntl
+
+    out = []
+    for s in [name] + [k for k, ups in UPSTREAM_OF.items() if name in ups]:
+        path = run_dir / f".lock.{s}"
+        if not path.is_file():
+            continue
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)  # fails only while its stage runs (exclusive)
+        except BlockingIOError:
+            who = os.pread(fd, 200, 0).decode(errors="replace").strip() or f"a tkrwear {s}"
+            if not who.startswith(f"pid {os.getpid()} "):  # this process's own stage
+                out.append(who)
+        finally:
+            os.close(fd)
+    return ", ".join(out) or "another tkrwear process"
+
+
 @contextmanager
 def run_lock(run_dir: Path, stage: str):
-    """One writer per run directory: an advisory ``fcntl`` lock on ``DIR/.tkrwear.lock`` for the stage.
+    """One writer per stage folder, no writer under a reader: advisory ``fcntl`` locks for ``stage``.
 
-    A second process gets one line naming the holder's PID and stage. The lock dies with its
-    process, so a killed stage leaves no stale lock. Under MPI only rank 0 takes it. A directory
-    that does not exist yet (the mesh stage creates it) is created.
+    The stage holds an exclusive lock on ``DIR/.lock.<stage>`` (its PID and stage written in it) and a
+    shared lock on the lock of every stage it may read (:data:`UPSTREAM_OF`). So two runs of one stage
+    exclude each other, and a stage cannot be re-run while a stage that reads it is running, while
+    stages that only read the same upstream (identify-k and predict) run side by side. A refused
+    process gets one line naming the holder's PID and stage. Locks die with their process (a killed
+    stage leaves none); under MPI only rank 0 takes them; a new run directory is created by ``mesh``.
     """
     import fcntl
 
     run_dir = Path(run_dir)
     if run_dir.exists() and not run_dir.is_dir():
         raise TkrwearError(f"--run {run_dir}: is a file; expected a run directory")
-    if _rank() != 0 or not run_dir.exists():  # a new run directory: the mesh stage creates it
+    if _rank() != 0 or not run_dir.exists():
         yield
         return
+    fds = []
     try:
-        fd = os.open(run_dir / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
-    except OSError as e:
-        raise TkrwearError(f"--run {run_dir}: cannot write there ({e.strerror})") from None
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
-            raise TkrwearError(f"{run_dir}: in use by {holder}; wait for it to finish (one stage per run "
-                               f"directory at a time)") from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"pid {os.getpid()} (tkrwear {stage})".encode(), 0)
+        for name, mode in [(stage, fcntl.LOCK_EX)] + [(up, fcntl.LOCK_SH) for up in UPSTREAM_OF.get(stage, ())]:
+            try:
+                fd = os.open(run_dir / f".lock.{name}", os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as e:
+                raise TkrwearError(f"--run {run_dir}: cannot write there ({e.strerror})") from None
+            fds.append(fd)
+            try:
+                fcntl.flock(fd, mode | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise TkrwearError(f"{run_dir}: in use by {_running(run_dir, name)}; wait for it to finish "
+                                   f"(tkrwear {stage} needs {name} unchanged)") from None
+            if mode == fcntl.LOCK_EX:
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, f"pid {os.getpid()} (tkrwear {stage})".encode(), 0)
         yield
     finally:
-        os.close(fd)
-
+        for fd in fds:
+            os.close(fd)
 
 #: config keys naming files that shape a result; the mesh stage hashes them, later stages check
 EXTERNAL_FILE_KEYS = (("gait", "csv_path"), ("cad", "insert_step"), ("cad", "femur_mesh"), ("cad", "tray_mesh"))
