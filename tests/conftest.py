@@ -86,3 +86,24 @@ def fast_knee_run(run, n_frames=24):
                     "--set", "wear.update_mc=0.5")
     tkrwear_cli_run("simulate", "--run", run)
     return run
+
+
+def amk_config(**sections):
+    """The AMK design file as a ``KneeRunConfig`` with ``sections`` merged in (one table per key)."""
+    import tomllib
+
+    from tkrwear_cli.config.knee import KneeRunConfig
+
+    data = tomllib.loads((ROOT / "configs/designs/amk_dovetail.toml").read_text())
+    for name, table in sections.items():
+        data[name] = {**data.get(name, {}), **table}
+    return KneeRunConfig.model_validate(data)
+
+
+def insert_mesh(tmp_path_factory, cfg, name="insert.msh"):
+    """The insert of ``cfg`` meshed by gmsh into a fresh temporary folder."""
+    from tkrwear_cli.geometry.knee import build_insert
+
+    path = tmp_path_factory.mktemp("insert") / name
+    build_insert(cfg, path)
+    return path

@@ -11,13 +11,11 @@ import numpy as np
 import pytest
 
 import dolfinx_solver  # noqa: F401  (before dolfinx)
-from tkrwear_cli.config.design import load_design
 from tkrwear_cli.config.knee import KneeRunConfig
 from tkrwear_cli.fem.knee import Kinematics, PosedCondyle, run_knee_gait
-from tkrwear_cli.geometry.knee import build_insert
 from tkrwear_cli.geometry.rigid_parts import femoral_component
 
-from conftest import ROOT
+from conftest import ROOT, amk_config, insert_mesh
 
 #: load-unload: ramp at 0 deg, then AP + IE at peak load, then unload back to neutral
 FRAMES = [
@@ -31,16 +29,12 @@ FRAMES = [
 
 
 def _cfg(finish="cocr_polished", material="linear_elastic") -> KneeRunConfig:
-    d = load_design(ROOT / "configs/designs/amk_dovetail.toml").model_dump()
-    d["mesh"]["size_contact_mm"] = 2.5
-    return KneeRunConfig.model_validate({**d, "material": {"name": material}, "contact": {"tray_finish": finish}})
+    return amk_config(mesh={"size_contact_mm": 2.5}, material={"name": material}, contact={"tray_finish": finish})
 
 
 @pytest.fixture(scope="module")
 def mesh(tmp_path_factory):
-    p = tmp_path_factory.mktemp("knee_gait") / "insert.msh"
-    build_insert(_cfg(), p)
-    return p
+    return insert_mesh(tmp_path_factory, _cfg())
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 import time
-import tomllib
 from pathlib import Path
 
 import meshio
@@ -23,8 +22,9 @@ from tkrwear_cli.contact.knee_rigid import (
 )
 from tkrwear_cli.contact.rigid_body import make_pressure_model
 from tkrwear_cli.errors import TkrwearError
-from tkrwear_cli.geometry.knee import build_insert
 from tkrwear_cli.wear.frames import SurfaceFrames
+
+from conftest import amk_config, insert_mesh
 
 ROOT = Path(__file__).resolve().parents[1]
 FIELD_KEYS = ("node_ids", "points_mm", "triangles", "nodal_area_mm2", "step_load_n", "pressure_mpa",
@@ -32,19 +32,12 @@ FIELD_KEYS = ("node_ids", "points_mm", "triangles", "nodal_area_mm2", "step_load
 
 
 def _cfg(material="rigid_j2rb", level="low", **gait) -> KneeRunConfig:
-    data = tomllib.loads((ROOT / "configs/designs/amk_dovetail.toml").read_text())
-    data["mesh"]["level"] = level
-    data["material"] = {"name": material}
-    if gait:
-        data["gait"] = gait
-    return KneeRunConfig.model_validate(data)
+    return amk_config(mesh={"level": level}, material={"name": material}, **({"gait": gait} if gait else {}))
 
 
 @pytest.fixture(scope="module")
 def low_mesh(tmp_path_factory):
-    path = tmp_path_factory.mktemp("knee_rigid") / "amk_low.msh"
-    build_insert(_cfg(), path)
-    return path
+    return insert_mesh(tmp_path_factory, _cfg(), "amk_low.msh")
 
 
 @pytest.fixture(scope="module")
