@@ -172,12 +172,18 @@ def _rank() -> int:
     return 0
 
 
+#: the upstream stages a stage holds a shared lock on while it runs: those it always reads (predict
+#: reads identify-k only for wear.law = "archard"; lineage still records it then, and identify-k and
+#: predict run side by side in `make demo`)
+LOCKED_UPSTREAM = {**UPSTREAM_OF, "predict": ("mesh", "simulate"), "diagnose": ("predict",)}
+
+
 def _running(run_dir: Path, name: str) -> str:
     """The running stages that hold ``name`` (its writer or a reader), as ``pid N (tkrwear S)``."""
     import fcntl
 
     out = []
-    for s in [name] + [k for k, ups in UPSTREAM_OF.items() if name in ups]:
+    for s in [name] + [k for k, ups in LOCKED_UPSTREAM.items() if name in ups]:
         path = run_dir / f".lock.{s}"
         if not path.is_file():
             continue
@@ -214,7 +220,7 @@ def run_lock(run_dir: Path, stage: str):
         return
     fds = []
     try:
-        for name, mode in [(stage, fcntl.LOCK_EX)] + [(up, fcntl.LOCK_SH) for up in UPSTREAM_OF.get(stage, ())]:
+        for name, mode in [(stage, fcntl.LOCK_EX)] + [(up, fcntl.LOCK_SH) for up in LOCKED_UPSTREAM.get(stage, ())]:
             try:
                 fd = os.open(run_dir / f".lock.{name}", os.O_RDWR | os.O_CREAT, 0o644)
             except OSError as e:
