@@ -88,10 +88,8 @@ def predict(run: Path = RUN,
     """Wear (wear.law, default energy_mo) and creep with geometry updates; predicted interval volumes."""
     from tkrwear_cli.stages.predict import run_predict
 
-    set_ = _with_params(params, set_)
-
     with run_lock(run, "predict"):
-        run_predict(run, measured, set_ or [])
+        run_predict(run, measured, _with_params(params, set_))
 
 
 @app.command()

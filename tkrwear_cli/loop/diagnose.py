@@ -166,9 +166,11 @@ def run_diagnose(measured: MeasuredData, predictions: Predictions, effects=None,
                           "would_separate": _separating(mechs)})
 
     remaining = [t for t in structure_tests(rows, after) if t["p_holm"] < UNEXPLAINED_ALPHA]
+    # the stacks fitted in the round that found the ambiguity (no refit)
+    amb_fits = {e["name"]: e["fitted"] for e in sel["rounds"][-1]["candidates"] if "fitted" in e}
     if sel["ambiguous"]:
         # an ambiguous group explains the data only if its leader leaves no structure either
-        lead = Stack(final.effects + (sel["ambiguous"][0][0],)).fit(rows, base)(rows, base)
+        lead = amb_fits[sel["ambiguous"][0][0]](rows, base)
         remaining = [t for t in structure_tests(rows, lead) if t["p_holm"] < UNEXPLAINED_ALPHA]
     meas_kind = max(set(rows.measurement), key=list(rows.measurement).count)
     surfaces = sorted(set(rows.surface))
@@ -190,7 +192,7 @@ def run_diagnose(measured: MeasuredData, predictions: Predictions, effects=None,
             conds[f"condition_{c}"] = (t, b, f"the config's test condition '{c}' (simulated by predict)")
         conds.update((conditions(rows) if callable(conditions) else conditions) or {})
         grp = ambiguous[0]["candidates"]
-        cand = {c["name"]: Stack(final.effects + (c["name"],)).fit(rows, base) for c in grp}
+        cand = {c["name"]: amb_fits[c["name"]] for c in grp}
         next_test = rank_conditions(rows, cand, conds)
 
     status = ("unexplained" if remaining else "ambiguous" if ambiguous else "effects_selected" if fitted.fits else

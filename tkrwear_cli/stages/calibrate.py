@@ -239,8 +239,6 @@ def _fit_surface(cfg, frames, rows, surface, n_grid, decades, m_held=None):
                                                  fit_level_at, identifiability)
     from tkrwear_cli.wear.laws import EnergyMOParams
 
-    from dataclasses import replace as _replace
-
     from tkrwear_cli.wear.factory import law_factory
 
     w = cfg.wear
@@ -249,7 +247,7 @@ def _fit_surface(cfg, frames, rows, surface, n_grid, decades, m_held=None):
             k: v for k, v in w.params.items() if k == "energy_mo"}})})
         w = cfg.wear
     # the run config's energy_mo parameters of the surface (MM, mu, texture factor ...), as predict builds them
-    base = _replace(law_factory(w, cfg.contact)(surface).params)
+    base = law_factory(w, cfg.contact)(surface).params
     iv = KneeIntervals([r["interval_start_mc"] for r in rows], [r["interval_end_mc"] for r in rows],
                        [r["measured_mean_mm3"] for r in rows])
     model = FrozenGeometryModel(frames, iv, w.update_mc, base, w.periodic_rtol)
@@ -338,8 +336,7 @@ def _run_knee(run_dir, data, overrides, progress, n_grid, decades):
               f"articular RMS error {summary['objective']['rms_error_pct']:.2f} %"
               + (f"; m_mc_n_per_mm held at the printed value: {ident['warning']}" if ident["warning"] else ""),
               "append to the design config (or pass with --set) for `predict` (docs/calibrate.md)"]
-    extra = {}
-    text = params_toml(a["r_w_mm"], a["m_mc_n_per_mm"], header, extra)
+    text = params_toml(a["r_w_mm"], a["m_mc_n_per_mm"], header, {})
     if factor_back is not None:
         text += ("# the config holds one r_w_mm for both surfaces: the backside's own level enters as a factor\n"
                  f"[wear.effects.calibration]\nfactor_articular = 1.0\nfactor_backside = {factor_back!r}\n")

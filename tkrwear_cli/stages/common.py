@@ -204,7 +204,7 @@ def run_lock(run_dir: Path, stage: str):
     """One writer per stage folder, no writer under a reader: advisory ``fcntl`` locks for ``stage``.
 
     The stage holds an exclusive lock on ``DIR/.lock.<stage>`` (its PID and stage written in it) and a
-    shared lock on the lock of every stage it may read (:data:`UPSTREAM_OF`). So two runs of one stage
+    shared lock on the lock of every stage it always reads (:data:`LOCKED_UPSTREAM`). So two runs of one stage
     exclude each other, and a stage cannot be re-run while a stage that reads it is running, while
     stages that only read the same upstream (identify-k and predict) run side by side. A refused
     process gets one line naming the holder's PID and stage. Locks die with their process (a killed
