@@ -304,3 +304,22 @@ def interval_means(measured: MeasuredData, surface: str | None = None) -> dict:
             groups.setdefault((str(s), str(c), round(float(a), 9), round(float(b), 9)), []).append(float(v))
     return {k: (float(np.mean(v)), float(np.std(v, ddof=1)) if len(v) > 1 else 0.0, len(v))
             for k, v in sorted(groups.items())}
+
+
+def only_surfaces(measured: MeasuredData, surfaces) -> tuple[MeasuredData, list[str]]:
+    """The rows of ``surfaces`` and the sorted names of the surfaces left out.
+
+    Raises
+    ------
+    TkrwearError
+        No row is on any of ``surfaces``.
+    """
+    dropped = sorted(set(measured.surface.tolist()) - set(surfaces))
+    if not dropped:
+        return measured, []
+    keep = np.isin(measured.surface, list(surfaces))
+    if not keep.any():
+        raise TkrwearError(f"{measured.source}: no measured rows for the predicted surfaces {sorted(surfaces)}")
+    cols = {k: getattr(measured, k)[keep] for k in ("surface", "implant", "interval_start_mc", "interval_end_mc",
+                                                     "volume_mm3", "condition", "measurement")}
+    return make_measured(cols, measured.comments, measured.source), dropped

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from tkrwear_cli.loop.predictions import LoopData, Predictions
-from tkrwear_cli.loop.validation import cell_errors
+from tkrwear_cli.loop.stats import cells_of
 
 
 def target_rows(pred: Predictions, condition: str = "default", measurement: str = "gravimetric",
@@ -105,11 +105,9 @@ def prediction_band(rows: LoopData, base: np.ndarray, stack, targets: LoopData, 
 
 def relative_se_of_interval_mean(rows: LoopData) -> float:
     """Pooled relative SE of an interval mean over implants: rms over cells of SD/mean, / sqrt(n)."""
-    ce = cell_errors(rows, rows.measured_mm3)
     rel, n = [], []
-    keys = list(zip(rows.surface, rows.condition, np.round(rows.interval_start_mc, 9), np.round(rows.interval_end_mc, 9)))
-    for k in ce["keys"]:
-        v = rows.measured_mm3[[i for i, kk in enumerate(keys) if kk == k]]
+    for idx in cells_of(rows).values():
+        v = rows.measured_mm3[idx]
         if len(v) > 1 and np.mean(v) > 0:
             rel.append(np.std(v, ddof=1) / np.mean(v))
             n.append(len(v))
@@ -128,14 +126,10 @@ def calibrated_band(measured, predictions: Predictions, n_boot: int = 200, seed:
     from tkrwear_cli.loop.models import Stack
     from tkrwear_cli.loop.predictions import join
 
-    surfaces = sorted(set(predictions.surface))
-    keep = np.isin(measured.surface, surfaces)
-    if not keep.all():
-        from tkrwear_cli.io.measured import make_measured
+    from tkrwear_cli.io.measured import only_surfaces
 
-        measured = make_measured({k: getattr(measured, k)[keep] for k in (
-            "surface", "implant", "interval_start_mc", "interval_end_mc", "volume_mm3", "condition", "measurement")},
-            measured.comments, measured.source)
+    surfaces = sorted(set(predictions.surface))
+    measured, _ = only_surfaces(measured, surfaces)
     rows = join(measured, predictions)
     kind = max(set(rows.measurement), key=list(rows.measurement).count)
     cond = "default" if "default" in set(predictions.condition) else str(predictions.condition[0])

@@ -22,8 +22,8 @@ def relative_residual(data: LoopData, predicted: np.ndarray | None = None) -> np
     return (data.measured_mm3 - p) / p
 
 
-def _cells(data: LoopData):
-    """Groups of rows by (surface, condition, interval), sorted."""
+def cells_of(data: LoopData) -> dict:
+    """Row indices of each cell (surface, condition, interval), keys sorted; bounds rounded to 1e-9 Mc."""
     keys = list(zip(data.surface, data.condition, np.round(data.interval_start_mc, 9), np.round(data.interval_end_mc, 9)))
     out = {}
     for i, k in enumerate(keys):
@@ -46,7 +46,7 @@ def error_summary(data: LoopData, predicted: np.ndarray) -> dict:
     :math:`r = \\bar V_c - \\hat V_c` in mm^3.
     """
     rows = []
-    for (s, c, a, b), idx in _cells(data).items():
+    for (s, c, a, b), idx in cells_of(data).items():
         m = data.measured_mm3[idx]
         p = float(np.mean(predicted[idx]))
         mm = float(np.mean(m))

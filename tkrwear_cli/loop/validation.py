@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tkrwear_cli.loop.predictions import LoopData
+from tkrwear_cli.loop.stats import cells_of
 
 MIN_TRAIN_INTERVALS = 3
 #: forward origins used to *select* effects: a 3-parameter cycle law is only tested by a fit on more than 3 intervals
@@ -103,12 +104,8 @@ def splits_for(rows: LoopData) -> dict:
 
 def cell_errors(rows: LoopData, predicted: np.ndarray) -> dict:
     """Per cell (surface, condition, interval): key, measured mean, predicted mean, error %, weight."""
-    keys = list(zip(rows.surface, rows.condition, np.round(rows.interval_start_mc, 9),
-                    np.round(rows.interval_end_mc, 9)))
-    cells: dict = {}
-    for i, k in enumerate(keys):
-        cells.setdefault(k, []).append(i)
-    ks = sorted(cells)
+    cells = cells_of(rows)
+    ks = list(cells)
     meas = np.array([np.mean(rows.measured_mm3[cells[k]]) for k in ks])
     pred = np.array([np.mean(predicted[cells[k]]) for k in ks])
     w = np.array([np.mean(rows.weight[cells[k]]) for k in ks])

@@ -150,20 +150,9 @@ def _print_headline(result: dict, progress) -> None:
 
 def _only_predicted_surfaces(measured, pred):
     """Measured rows of the surfaces that ``pred`` covers, and the names of the others."""
-    import numpy as np
+    from tkrwear_cli.io.measured import only_surfaces
 
-    from tkrwear_cli.io.measured import make_measured
-
-    have = set(pred.surface.tolist())
-    dropped = sorted(set(measured.surface.tolist()) - have)
-    if not dropped:
-        return measured, []
-    keep = np.isin(measured.surface, sorted(have))
-    if not keep.any():
-        raise TkrwearError(f"{measured.source}: no measured rows for the predicted surfaces {sorted(have)}")
-    cols = {k: getattr(measured, k)[keep] for k in ("surface", "implant", "interval_start_mc", "interval_end_mc",
-                                                     "volume_mm3", "condition", "measurement")}
-    return make_measured(cols, measured.comments, measured.source), dropped
+    return only_surfaces(measured, sorted(set(pred.surface.tolist())))
 
 
 def run_synth(run_dir: Path, out_csv: Path, form: str | None, params: dict, seed: int, noise: float,
