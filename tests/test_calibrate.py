@@ -39,7 +39,7 @@ def model(run, volumes=None):
 def test_volume_linear_in_r_w_and_matches_evolve_on_fixed_fields(run, tmp_path):
     from tkrwear_cli.wear.factory import law_factory
     from tkrwear_cli.stages.runconfig import effective_config
-    from tkrwear_cli.wear.evolution import evolve
+    from tkrwear_cli.wear.evolution import evolve, uniform_intervals
 
     m = model(run)
     v1 = m.volumes_mm3(TRUE_RW, TRUE_M)
@@ -48,7 +48,7 @@ def test_volume_linear_in_r_w_and_matches_evolve_on_fixed_fields(run, tmp_path):
     with np.load(run / "simulate/fields_articular.npz") as f:
         fields = {k: f[k] for k in f.files if k != "meta"}
     cfg = effective_config(run, [])
-    recs = evolve(run / "mesh/part.msh", lambda _m: {"articular": fields}, law_factory(cfg.wear, cfg.contact), 0.5, 1.5,
+    recs = evolve(run / "mesh/part.msh", lambda _m: {"articular": fields}, law_factory(cfg.wear, cfg.contact), uniform_intervals(0.5, 1.5),
                   tmp_path / "worn", creep=False)
     got = [r.surfaces["articular"]["wear_volume_depth_mm3"] for r in recs]
     np.testing.assert_allclose(m.volumes_mm3(DEFAULT.r_w_mm, DEFAULT.m_mc_n_per_mm)[:3], got, rtol=1e-10)

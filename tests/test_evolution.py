@@ -6,7 +6,7 @@ import pytest
 from tkrwear_cli.config.knee import KneeRunConfig
 from tkrwear_cli.geometry.knee import build_insert
 from tkrwear_cli.geometry.tags import SurfaceTag
-from tkrwear_cli.wear.evolution import evolve
+from tkrwear_cli.wear.evolution import evolve, uniform_intervals
 from tkrwear_cli.wear.frames import nodal_areas
 from tkrwear_cli.wear.geometry_update import read_tagged_msh
 from tkrwear_cli.wear.laws import ArchardParams, make_law
@@ -45,7 +45,7 @@ def stand_in(slip_mm=0.01, pressure_mpa=5.0, n_frames=10, radius_mm=8.0):
 
 def test_archard_depth_volume_and_mesh_volume_agree(insert_msh, tmp_path):
     recs = evolve(insert_msh, stand_in(), lambda s: make_law("archard", ArchardParams(k_mm3_per_nm=K)),
-                  0.25, 0.5, tmp_path, creep=False)
+                  uniform_intervals(0.25, 0.5), tmp_path, creep=False)
     f0 = stand_in()(insert_msh)["articular"]
     expected = K / 1000 * 0.01 * 10 * np.sum(f0["pressure_mpa"][0] * f0["nodal_area_mm2"]) * 0.25e6  # k p S A N
     r = recs[0].surfaces["articular"]
@@ -58,7 +58,7 @@ def test_archard_depth_volume_and_mesh_volume_agree(insert_msh, tmp_path):
 
 def test_zero_wear_leaves_geometry_unchanged(insert_msh, tmp_path):
     recs = evolve(insert_msh, stand_in(slip_mm=0.0), lambda s: make_law("archard", ArchardParams(k_mm3_per_nm=K)),
-                  0.25, 0.25, tmp_path, creep=False)
+                  uniform_intervals(0.25, 0.25), tmp_path, creep=False)
     a, b = read_tagged_msh(insert_msh), read_tagged_msh(recs[0].worn_msh)
     assert np.array_equal(a.points, b.points)
     assert recs[0].surfaces["articular"]["wear_volume_depth_mm3"] == 0.0
@@ -66,10 +66,66 @@ def test_zero_wear_leaves_geometry_unchanged(insert_msh, tmp_path):
 
 def test_creep_moves_geometry_but_is_not_wear(insert_msh, tmp_path):
     law = lambda s: make_law("archard", ArchardParams(k_mm3_per_nm=K))  # noqa: E731
-    with_creep = evolve(insert_msh, stand_in(), law, 0.25, 0.25, tmp_path / "c", creep=True)[0]
-    without = evolve(insert_msh, stand_in(), law, 0.25, 0.25, tmp_path / "n", creep=False)[0]
+    with_creep = evolve(insert_msh, stand_in(), law, uniform_intervals(0.25, 0.25), tmp_path / "c", creep=True)[0]
+    without = evolve(insert_msh, stand_in(), law, uniform_intervals(0.25, 0.25), tmp_path / "n", creep=False)[0]
     a, b = with_creep.surfaces["articular"], without.surfaces["articular"]
     assert a["wear_volume_depth_mm3"] == pytest.approx(b["wear_volume_depth_mm3"], rel=1e-12)
     assert a["creep_volume_mm3"] > 0 and b["creep_volume_mm3"] == 0
     pa, pb = read_tagged_msh(with_creep.worn_msh).points, read_tagged_msh(without.worn_msh).points
     assert np.abs(pa - pb).max() > 0
+
+
+def test_a_stopped_loop_resumes_from_its_checkpoint_with_the_same_records(insert_msh, tmp_path):
+    from tkrwear_cli.wear.evolution import LoopCheckpoint
+
+    law = lambda s: make_law("archard", ArchardParams(k_mm3_per_nm=K))  # noqa: E731
+    ivs = uniform_intervals(0.25, 0.75)
+    whole = evolve(insert_msh, stand_in(), law, ivs, tmp_path / "whole", creep=True)
+    calls = []
+
+    def dies_on_third(msh):
+        calls.append(msh)
+        if len(calls) == 3:
+            raise KeyboardInterrupt  # a stop during the third update's contact solution
+        return stand_in()(msh)
+
+    ck = LoopCheckpoint(tmp_path / "ck", "key-1")
+    with pytest.raises(KeyboardInterrupt):
+        evolve(insert_msh, dies_on_third, law, ivs, ck.dir, creep=True, checkpoint=ck)
+    assert ck.load()["done_mc"] == pytest.approx(0.5)
+    calls.clear()
+    carry = {}
+    resumed = evolve(insert_msh, dies_on_third, law, ivs, ck.dir, creep=True, checkpoint=ck, carry=carry)
+    assert len(calls) == 1 and calls[0].name == "worn_02.msh"  # only the missing update was solved
+    assert [(r.start_mc, r.end_mc) for r in resumed] == [(r.start_mc, r.end_mc) for r in whole]
+    for a, b in zip(whole, resumed):
+        assert b.surfaces["articular"]["wear_volume_mesh_mm3"] == pytest.approx(
+            a.surfaces["articular"]["wear_volume_mesh_mm3"], rel=1e-12)
+    assert np.array_equal(read_tagged_msh(whole[-1].worn_msh).points, read_tagged_msh(resumed[-1].worn_msh).points)
+    assert LoopCheckpoint(tmp_path / "ck", "another-key").load() is None  # another run's file is not used
+
+
+def test_an_inverting_update_is_split_into_halves(insert_msh, tmp_path):
+    """A punch 0.3 mm into each condyle (pressure falls as the surface wears away, as under a rigid
+    indenter): one 0.5 Mc update wears 2.3 mm deep and inverts tetrahedra; halves let the pressure
+    relax after the first half, so the loop completes, wearing at most the punch depth plus the
+    first half's overshoot."""
+    from tkrwear_cli.wear.geometry_update import InvertedMeshError
+
+    z0 = read_tagged_msh(insert_msh).points[:, 2]
+    flat = stand_in(slip_mm=1.0, radius_mm=2.5)
+
+    def punch(msh):
+        f = flat(msh)["articular"]
+        ids = f["node_ids"]
+        worn = np.clip(z0[ids] - f["points_mm"][:, 2], 0, None)
+        p = np.clip(f["pressure_mpa"] / 5.0 - worn / 0.3, 0, None) * 5.0
+        return {"articular": {**f, "pressure_mpa": p}}
+
+    law = lambda s: make_law("archard", ArchardParams(k_mm3_per_nm=1e-4))  # noqa: E731
+    with pytest.raises(InvertedMeshError):
+        evolve(insert_msh, punch, law, [(0.0, 0.5)], tmp_path / "a", creep=False, max_splits=0)
+    recs = evolve(insert_msh, punch, law, [(0.0, 0.5)], tmp_path / "b", creep=False)
+    assert [(r.start_mc, r.end_mc, r.split_level) for r in recs] == [(0.0, 0.25, 1), (0.25, 0.5, 1)]
+    first = recs[0].surfaces["articular"]["max_wear_depth_mm"]
+    assert first > 0.3 and recs[1].surfaces["articular"]["max_wear_depth_mm"] < first

@@ -187,3 +187,26 @@ def test_deformable_knee_gait_through_the_cli(tmp_path):
         assert len(rows) == 3 and all(x["predicted_mm3"] > 0 for x in rows), surface
         vc = p["volume_check"][surface]
         assert vc["mesh_lost_mm3"] == pytest.approx(vc["depth_sum_mm3"], rel=0.02)
+
+
+def test_predict_stopped_after_an_update_resumes_there_with_the_same_intervals(run):
+    """A stop (here an interrupt raised by the progress output after the first update) keeps the
+    loop in DIR/predict.partial; the rerun solves only the remaining updates and gives the
+    intervals of an uninterrupted run to 1e-12."""
+    from tkrwear_cli.stages.predict import PARTIAL, run_predict
+
+    sets = ['wear.law="archard"', "wear.params.archard.k_mm3_per_nm=1e-7", "wear.total_mc=1.0", "wear.update_mc=0.5"]
+    whole = run_predict(run, overrides=sets, progress=lambda *_: None)["intervals"]
+
+    def stop_after_first_update(msg):
+        if str(msg).lstrip().startswith("update 0-0.5"):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_predict(run, overrides=sets, progress=stop_after_first_update)
+    assert (run / PARTIAL / "default" / "loop.pkl").is_file() and not (run / ".predict.tmp").exists()
+    said = []
+    again = run_predict(run, overrides=sets, progress=said.append)["intervals"]
+    assert any("resumed after 0.5 Mc" in m for m in map(str, said))
+    assert [r["predicted_mm3"] for r in again] == pytest.approx([r["predicted_mm3"] for r in whole], rel=1e-12)
+    assert not (run / PARTIAL).exists()

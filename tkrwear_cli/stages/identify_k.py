@@ -46,77 +46,47 @@ def _targets(measured, implant: str) -> dict:
 
 
 def _implant_chain(cfg, run_dir: Path, imp: str, by_surface: dict, unworn: dict, tmp: Path, progress) -> list[dict]:
-    """One implant's intervals: fields on the current insert, k per surface, geometry update.
+    """One implant's intervals through the wear loop of ``predict`` (``evolve``) with k matched per interval.
 
     The first interval uses ``unworn`` (fields, meta and gait state of the unworn insert);
-    every worn insert continues from the previous one's gait state. Writes the worn meshes
-    ``tmp/worn_<implant>_<j>.msh`` and returns the k rows.
+    every worn insert continues from the previous one's gait state. No creep: the measured
+    volumes are gravimetric. Writes the worn meshes ``tmp/worn/<implant>/worn_<j>.msh`` and
+    returns the k rows.
     """
     from tkrwear_cli.stages.knee import knee_fields
-    from tkrwear_cli.wear.evolution import SURFACE_TAGS, wall_nodes
-    from tkrwear_cli.wear.frames import surface_frames
-    from tkrwear_cli.wear.geometry_update import (
-        read_tagged_msh, surface_normals, volume_lost_mm3, worn_mesh, write_worn_msh,
-    )
-    from tkrwear_cli.wear.identify import identify_k
+    from tkrwear_cli.wear.evolution import evolve
+    from tkrwear_cli.wear.identify import MatchedArchard, MatchedArchardParams
 
     t0 = time.perf_counter()
-    base = read_tagged_msh(run_dir / "mesh" / MESH_FILE)
-    tri_all = np.concatenate([base.triangles(*t) for t in SURFACE_TAGS.values()])
-    surf_nodes = np.unique(tri_all)
-    fixed = wall_nodes(base)
-    points = base.points.copy()
-    msh = run_dir / "mesh" / MESH_FILE
-    rows, k_last = [], {}
-    chain = {"state": unworn.get("state")}
+    msh0 = run_dir / "mesh" / MESH_FILE
+    chain, gaits = {"state": unworn.get("state")}, []
+
+    def simulate(msh):
+        if Path(msh) == msh0:
+            gaits.append({"cycles_run": unworn["meta"].get("cycles_run"), "wall_s": 0.0})
+            return unworn["fields"]
+        fields, _, gait = knee_fields(cfg, msh, chain=chain, progress=progress, progress_every=10)
+        gaits.append(gait)
+        return fields
+
+    def make_law(surface):
+        targets = {(a, b): v for a, b, v in by_surface.get(surface, [])}
+        return MatchedArchard(MatchedArchardParams(targets, cfg.wear.k_start_mm3_per_nm, cfg.wear.k_tolerance))
+
+    def report(rec):
+        for surface, r in rec.surfaces.items():
+            if "k_mm3_per_nm" in r:
+                progress(f"  implant {imp} {surface} {rec.start_mc:.1f}-{rec.end_mc:.1f} Mc: k = {r['k_mm3_per_nm']:.3e} "
+                         f"mm^3/(N m) ({r['k_iterations']} iterations, {r['predicted_mm3']:.3f} vs "
+                         f"{r['measured_mm3']:.3f} mm^3, {time.perf_counter() - t0:.0f} s)")
+
     intervals = sorted({(a, b) for r in by_surface.values() for a, b, _ in r})
-    for j, (a, b) in enumerate(intervals):
-        if j == 0:
-            fields, gait = unworn["fields"], {"cycles_run": unworn["meta"].get("cycles_run"), "wall_s": 0.0}
-        else:
-            fields, _, gait = knee_fields(cfg, msh, chain=chain, progress=progress, progress_every=10)
-        normals = surface_normals(points, tri_all, base.tets)[surf_nodes]
-        depth_total = np.zeros(len(points))
-        for surface, f in fields.items():
-            target = next((v for aa, bb, v in by_surface.get(surface, []) if (aa, bb) == (a, b)), None)
-            if target is None:
-                continue
-            frames = surface_frames(f)
-            ids = np.asarray(f["node_ids"])
-            ps = frames.ps_mpa_mm().sum(axis=0)  # MPa mm per cycle
-            work = float(np.sum(ps * frames.nodal_area_mm2))  # N mm per cycle
-            cycles = (b - a) * 1e6
-
-            def depth_of(k):
-                d = np.zeros(len(points))
-                d[ids] = k / 1000.0 * ps * cycles  # k in mm^3/(N m) -> mm^3/(N mm)
-                return d
-
-            def predicted(k):
-                return volume_lost_mm3(points, worn_mesh(points, base.tets, surf_nodes,
-                                                         depth_of(k)[surf_nodes], normals, fixed), base.tets)
-
-            # the seed's start (2e-7) for the first interval, the last k afterwards; where the
-            # closed form of eq. (10) is over 10x away (the backside: ~1e-10), start from it,
-            # since 10 % steps from 2e-7 would need ~65 iterations
-            k_eq10 = 1000.0 * target / (work * cycles)
-            k0 = k_last.get(surface, cfg.wear.k_start_mm3_per_nm)
-            if not 0.1 < k0 / k_eq10 < 10.0:
-                k0 = k_eq10
-            k, vol, hist = identify_k(predicted, target, k0, cfg.wear.k_tolerance)
-            k_last[surface] = k
-            d = depth_of(k)
-            depth_total += d
-            rows.append({"implant": imp, "surface": surface, "interval_start_mc": a, "interval_end_mc": b,
-                         "measured_mm3": target, "predicted_mm3": vol, "k_mm3_per_nm": k,
-                         "k_iterations": len(hist), "max_wear_depth_mm": float(d.max()),
-                         "sum_pSA_n_mm_per_cycle": work,
-                         "gait_cycles": gait.get("cycles_run"), "gait_wall_s": round(float(gait["wall_s"]), 1)})
-            progress(f"  implant {imp} {surface} {a:.1f}-{b:.1f} Mc: k = {k:.3e} mm^3/(N m) "
-                     f"({len(hist)} iterations, {vol:.3f} vs {target:.3f} mm^3, {time.perf_counter() - t0:.0f} s)")
-        points = worn_mesh(points, base.tets, surf_nodes, depth_total[surf_nodes], normals, fixed)
-        msh = write_worn_msh(run_dir / "mesh" / MESH_FILE, points, tmp / f"worn_{imp}_{j + 1:02d}.msh")
-    return rows
+    records = evolve(msh0, simulate, make_law, intervals, tmp / "worn" / imp, creep=False, progress=report, max_splits=0)
+    return [{"implant": imp, "surface": surface, "interval_start_mc": rec.start_mc, "interval_end_mc": rec.end_mc,
+             **{k: r[k] for k in ("measured_mm3", "predicted_mm3", "k_mm3_per_nm", "k_iterations", "max_wear_depth_mm",
+                                  "sum_pSA_n_mm_per_cycle")},
+             "gait_cycles": gait.get("cycles_run"), "gait_wall_s": round(float(gait["wall_s"]), 1)}
+            for rec, gait in zip(records, gaits) for surface, r in rec.surfaces.items() if "k_mm3_per_nm" in r]
 
 
 def _print_prefixed(prefix: str):

@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import shutil
 import time
 from pathlib import Path
 
@@ -27,6 +28,8 @@ from tkrwear_cli.wear.evolution import interval_rows
 from tkrwear_cli.wear.factory import law_factory
 
 INTERVAL_MC = 0.5
+#: the wear loops' restart files (worn meshes and loop state), kept until predict completes
+PARTIAL = "predict.partial"
 
 
 def condition_configs(run_dir: Path, cfg, overrides: list[str]) -> dict:
@@ -74,11 +77,12 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
         for cond, cfg_c in conditions.items():
             if len(conditions) > 1:
                 progress(f"predict: condition '{cond}'")
-            records, meta_c = _evolve_condition(run_dir, cfg_c, k_by_surface, tmp / "worn" / cond, progress, t0)
+            records, meta_c = _evolve_condition(run_dir, cfg_c, k_by_surface, cond, progress, t0)
+            records = _move_worn(records, run_dir / PARTIAL / cond, tmp / "worn" / cond)
             meta = meta if cond != "default" else meta_c
             all_records[cond] = records
             upd_rows += [{"condition": cond, "surface": s, **r.row(s)} for r in records for s in sorted(r.surfaces)]
-            rows += [{"implant": "mean", "condition": cond, **r} for r in interval_rows(records, per)]
+            rows += [{"implant": "mean", "condition": cond, **r} for r in interval_rows(records, INTERVAL_MC)]
         records = all_records["default"]
         _write_csv(tmp / "updates.csv", upd_rows)
         pred_table = _prediction_table(rows, cfg, progress)
@@ -109,6 +113,7 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
             inputs.append({"path": str(measured_csv), "sha256": sha256(Path(measured_csv))})
         write_manifest(tmp, "predict", inputs, {**config_to_dict(cfg), "overrides": list(overrides or [])}, run_dir,
                        final_dir=run_dir / "predict")
+    shutil.rmtree(run_dir / PARTIAL, ignore_errors=True)
     _print_table(rows, progress)
     progress(f"predict: {time.perf_counter() - t0:.0f} s -> {run_dir / 'predict'} (plots: {', '.join(plots)})")
     return summary
@@ -155,17 +160,20 @@ def _band(measured_csv: Path, pred_table, tmp: Path, progress) -> dict:
     return band
 
 
-def _evolve_condition(run_dir: Path, cfg, k_by_surface, out_dir: Path, progress, t0):
+def _evolve_condition(run_dir: Path, cfg, k_by_surface, cond: str, progress, t0):
     """The wear loop of one condition: the unworn interval from simulate where it matches, every worn
-    insert warm-started from the last (same topology). Returns the update records and the solver meta."""
+    insert warm-started from the last (same topology). Saved after every update in
+    ``DIR/predict.partial/<cond>/`` and resumed from there after a stop. Returns the update records
+    and the solver meta."""
     from tkrwear_cli.stages.knee import knee_fields, unworn_from_simulate
-    from tkrwear_cli.wear.evolution import evolve
+    from tkrwear_cli.wear.evolution import evolve, uniform_intervals
 
     chain, meta = {}, {}
     cached = unworn_from_simulate(run_dir, cfg)
+    msh0 = run_dir / "mesh" / MESH_FILE
 
     def simulate(msh):
-        if cached is not None and Path(msh) == run_dir / "mesh" / MESH_FILE:
+        if cached is not None and Path(msh) == msh0:
             chain["state"] = cached[2]
             meta.update({k: v for k, v in cached[1].items() if k != "frames"})
             return cached[0]
@@ -175,12 +183,45 @@ def _evolve_condition(run_dir: Path, cfg, k_by_surface, out_dir: Path, progress,
 
     def on_update(rec):
         vols = ", ".join(f"{s} {r['wear_volume_depth_mm3']:.3f} mm^3" for s, r in rec.surfaces.items())
-        progress(f"  update {rec.start_mc:.2f}-{rec.end_mc:.2f} Mc: {vols} ({time.perf_counter() - t0:.0f} s)")
+        split = f", interval halved {rec.split_level}x to keep the mesh valid" if rec.split_level else ""
+        progress(f"  update {rec.start_mc:.4g}-{rec.end_mc:.4g} Mc: {vols}{split} ({time.perf_counter() - t0:.0f} s)")
 
     w = cfg.wear
-    records = evolve(run_dir / "mesh" / MESH_FILE, simulate, law_factory(w, cfg.contact, k_by_surface),
-                     w.update_mc, w.total_mc, out_dir, creep=w.creep, progress=on_update)
+    ck = _loop_checkpoint(run_dir, cfg, k_by_surface, cond)
+    resumed = ck.load()
+    if resumed is None:
+        shutil.rmtree(ck.dir, ignore_errors=True)  # another run's or a stale loop
+    else:
+        progress(f"predict: condition '{cond}' resumed after {resumed['done_mc']:g} Mc ({ck.path})")
+        chain.update(resumed["carry"]["chain"])
+        meta.update(resumed["carry"]["meta"])
+    records = evolve(msh0, simulate, law_factory(w, cfg.contact, k_by_surface), uniform_intervals(w.update_mc, w.total_mc),
+                     ck.dir, creep=w.creep, progress=on_update, checkpoint=ck, carry={"chain": chain, "meta": meta})
     return records, meta
+
+
+def _loop_checkpoint(run_dir: Path, cfg, k_by_surface, cond: str):
+    """The wear loop's restart file of one condition, keyed by the mesh, the config and the k used."""
+    import hashlib
+
+    from tkrwear_cli.config.load import config_to_dict
+    from tkrwear_cli.wear.evolution import LoopCheckpoint
+
+    mesh = read_manifest(run_dir, "mesh")
+    mesh_sha = next((r["sha256"] for r in mesh.get("outputs", []) if r["path"].endswith(MESH_FILE)), "")
+    blob = json.dumps({"mesh": mesh_sha, "config": config_to_dict(cfg), "k": k_by_surface, "condition": cond},
+                      sort_keys=True, default=str)
+    return LoopCheckpoint(run_dir / PARTIAL / cond, hashlib.sha256(blob.encode()).hexdigest())
+
+
+def _move_worn(records, src: Path, dst: Path):
+    """The worn inserts of a finished loop moved from its restart folder into the stage folder."""
+    dst.mkdir(parents=True, exist_ok=True)
+    for p in sorted(src.glob("worn_*")):
+        p.replace(dst / p.name)
+    for rec in records:
+        rec.worn_msh = dst / rec.worn_msh.name
+    return records
 
 
 def _write_csv(path: Path, rows: list[dict]) -> None:

@@ -20,7 +20,8 @@ from tkrwear_cli.wear.creep import creep_depth_mm
 from tkrwear_cli.wear.frames import SurfaceFrames, surface_frames
 from tkrwear_cli.wear.laws import cross_shear
 from tkrwear_cli.wear.geometry_update import (
-    depth_volume_mm3, read_tagged_msh, surface_normals, volume_lost_mm3, worn_mesh, write_stl, write_worn_msh,
+    InvertedMeshError, depth_volume_mm3, read_tagged_msh, surface_normals, volume_lost_mm3, worn_mesh, write_stl,
+    write_worn_msh,
 )
 
 SURFACE_TAGS = {"articular": (SurfaceTag.ARTICULAR_MEDIAL, SurfaceTag.ARTICULAR_LATERAL),
@@ -50,16 +51,109 @@ class UpdateRecord:
     end_mc: float
     surfaces: dict = field(default_factory=dict)
     worn_msh: Path | None = None
+    #: how many times this update's interval was halved to keep the mesh valid
+    split_level: int = 0
 
     def row(self, surface: str) -> dict:
-        return {"start_mc": self.start_mc, "end_mc": self.end_mc, **{k: v for k, v in self.surfaces[surface].items()
+        return {"start_mc": self.start_mc, "end_mc": self.end_mc, "split_level": self.split_level, **{k: v for k, v in self.surfaces[surface].items()
                                                                      if not isinstance(v, np.ndarray)}}
 
 
+#: an inverting update is retried as two halves at most this many times (1/8 of the interval)
+MAX_SPLITS = 3
+
+
+def uniform_intervals(update_mc: float, total_mc: float) -> list[tuple[float, float]]:
+    """``[(0, u), (u, 2u), ...]`` to ``total_mc`` (Mc); refuses a total that is not a multiple of ``u``."""
+    n_updates = int(round(total_mc / update_mc))
+    if n_updates < 1 or abs(n_updates * update_mc - total_mc) > 1e-9 * total_mc:
+        raise TkrwearError(f"wear.total_mc = {total_mc} must be a whole multiple of wear.update_mc = {update_mc}")
+    return [(k * update_mc, (k + 1) * update_mc) for k in range(n_updates)]
+
+
+class LoopCheckpoint:
+    """Restart file of the wear loop, ``<dir>/loop.pkl``, written after every update.
+
+    ``key`` identifies the loop (mesh, physics, law); a file with another key is ignored.
+    Pickle, temp file then rename: read only checkpoints this tool wrote.
+    """
+
+    def __init__(self, directory, key: str):
+        self.dir, self.key = Path(directory), str(key)
+        self.path = self.dir / "loop.pkl"
+
+    def save(self, payload: dict) -> None:
+        import pickle
+
+        self.dir.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_suffix(".tmp")
+        with open(tmp, "wb") as f:
+            pickle.dump({"key": self.key, "payload": payload}, f, protocol=pickle.HIGHEST_PROTOCOL)
+        tmp.replace(self.path)
+
+    def load(self) -> dict | None:
+        import pickle
+
+        try:
+            with open(self.path, "rb") as f:
+                d = pickle.load(f)
+        except (OSError, EOFError, pickle.UnpicklingError, AttributeError, ImportError):
+            return None
+        return d["payload"] if isinstance(d, dict) and d.get("key") == self.key else None
+
+
+@dataclass
+class _Insert:
+    """The insert mesh the loop moves: its tetrahedra, worn surfaces and the nodes held fixed."""
+
+    msh_path: Path
+    tets: np.ndarray
+    tri_all: np.ndarray
+    surf_nodes: np.ndarray
+    fixed: np.ndarray
+
+    @classmethod
+    def read(cls, msh_path: Path):
+        base = read_tagged_msh(msh_path)
+        tri_all = np.concatenate([base.triangles(*t) for t in SURFACE_TAGS.values()])
+        return cls(Path(msh_path), base.tets, tri_all, np.unique(tri_all), wall_nodes(base)), base.points.copy()
+
+    def moved(self, points, depth_mm: np.ndarray, normals) -> np.ndarray:
+        """Points after moving the worn surfaces by ``depth_mm`` (per node of the mesh) along -n."""
+        return worn_mesh(points, self.tets, self.surf_nodes, depth_mm[self.surf_nodes], normals, self.fixed)
+
+
+def _creep_depth(points, ids, surface, frames, t0_mc, t1_mc, cycles_per_minute) -> np.ndarray:
+    """Seed eq. (18) creep over [t0, t1] Mc at the cycle's mean pressure (mm, per surface node)."""
+    p_mean = frames.pressure_mpa.mean(axis=0)
+    h = np.maximum(np.abs(points[ids, 2]) if surface == "articular" else np.full(len(ids), np.ptp(points[:, 2])), 1e-3)
+    minutes = MINUTES_PER_MC_AT_1HZ * 60.0 / cycles_per_minute
+    return np.maximum(creep_depth_mm(t1_mc * minutes, p_mean, h) - creep_depth_mm(t0_mc * minutes, p_mean, h), 0)
+
+
+def _surface_row(d, c, frames) -> dict:
+    on = frames.pressure_mpa.max(axis=0) > 0
+    return {
+        "wear_volume_depth_mm3": depth_volume_mm3(d, frames.nodal_area_mm2),
+        "creep_volume_mm3": depth_volume_mm3(c, frames.nodal_area_mm2),
+        "max_wear_depth_mm": float(d.max(initial=0.0)), "max_creep_mm": float(c.max(initial=0.0)),
+        "mean_pressure_mpa": float(np.average(frames.pressure_mpa[:, on].mean(axis=0),
+                                              weights=frames.nodal_area_mm2[on])) if on.any() else 0.0,
+        "mean_cross_shear": cross_shear_mean(frames),
+        "sliding_distance_mm": float(frames.slip_length_mm.sum(axis=0).max(initial=0.0)),
+    }
+
+
 def evolve(msh_path: Path, simulate: Callable[[Path], dict], make_law: Callable[[str], object],
-           update_mc: float, total_mc: float, out_dir: Path, creep: bool = True,
-           cycles_per_minute: float = 60.0, progress=None) -> list[UpdateRecord]:
+           intervals: list[tuple[float, float]], out_dir: Path, creep: bool = True,
+           cycles_per_minute: float = 60.0, progress=None, checkpoint: LoopCheckpoint | None = None,
+           carry: dict | None = None, max_splits: int = MAX_SPLITS) -> list[UpdateRecord]:
     """Run the wear loop and write ``out_dir/worn_<k>.msh`` and ``.stl`` after each update.
+
+    Per update [t0, t1] (Mc): fields of the current insert, per surface the law's depth
+    ``d, state = law.depth(frames, state, (t1 - t0) 1e6)`` after ``law.for_interval`` (a law
+    identified from a measured interval, :class:`tkrwear_cli.wear.identify.MatchedArchard`, picks
+    its k there), creep, then the surface nodes move by ``d + c`` along -n.
 
     Parameters
     ----------
@@ -67,82 +161,94 @@ def evolve(msh_path: Path, simulate: Callable[[Path], dict], make_law: Callable[
     simulate : contact fields per surface of a mesh file.
     make_law : surface name -> a wear law (``tkrwear_cli.wear.laws``) for that surface, with its
         run options (energy_mo's periodicity tolerance: ``tkrwear_cli.wear.factory.law_factory``).
-    update_mc, total_mc : geometry update interval and duration (million cycles).
+    intervals : the geometry updates, ``[(t0, t1), ...]`` in Mc (:func:`uniform_intervals`).
     creep : add seed eq. (18) creep (natural log) to the surface motion; it moves the
         geometry (dimensional change) but is not counted as wear volume (gravimetric).
+    checkpoint : saves the loop after every update and resumes from it (same key).
+    carry : a dict of the caller's (the gait's warm-start state) saved and restored with it.
+    max_splits : an update that would invert a tetrahedron is redone as two halves (the first
+        half on the same fields, the second on the fields of the half-worn insert), at most
+        ``max_splits`` times in a row; then the ``InvertedMeshError`` is raised.
 
     Returns
     -------
     One ``UpdateRecord`` per update, with per surface: ``wear_volume_depth_mm3`` (sum of
     nodal depth x nodal area), ``wear_volume_mesh_mm3`` (mesh volume lost by the wear
     displacement alone), ``creep_volume_mm3``, ``max_wear_depth_mm``, ``max_creep_mm``,
-    ``mean_pressure_mpa``, ``mean_cross_shear``, ``sliding_distance_mm``.
+    ``mean_pressure_mpa``, ``mean_cross_shear``, ``sliding_distance_mm`` and what the law's
+    ``for_interval`` noted.
     """
-    n_updates = int(round(total_mc / update_mc))
-    if n_updates < 1 or abs(n_updates * update_mc - total_mc) > 1e-9 * total_mc:
-        raise TkrwearError(f"wear.total_mc = {total_mc} must be a whole multiple of wear.update_mc = {update_mc}")
-    base = read_tagged_msh(msh_path)
-    points = base.points.copy()
-    tri_all = np.concatenate([base.triangles(*t) for t in SURFACE_TAGS.values()])
-    surf_nodes = np.unique(tri_all)
-    fixed = wall_nodes(base)
-    creep_total = np.zeros(len(points))
-    states: dict = {}
-    laws: dict = {}
-    records = []
-    current = Path(msh_path)
+    if not intervals:
+        raise TkrwearError("evolve: no geometry update intervals")
+    ins, points = _Insert.read(msh_path)
     out_dir.mkdir(parents=True, exist_ok=True)
-    for k in range(n_updates):
-        t0_mc, t1_mc = k * update_mc, (k + 1) * update_mc
-        fields = simulate(current)
-        rec = UpdateRecord(t0_mc, t1_mc)
-        depth_wear = np.zeros(len(points))
-        depth_creep = np.zeros(len(points))
-        normals_all = surface_normals(points, tri_all, base.tets)
+    loop = {"points": points, "creep_total": np.zeros(len(points)), "states": {}, "records": [],
+            "done_mc": intervals[0][0], "carry": dict(carry or {})}
+    saved = checkpoint.load() if checkpoint is not None else None
+    if saved is not None:
+        loop = saved
+        if carry is not None:
+            carry.update(loop["carry"])
+    laws: dict = {}
+
+    def advance(t0_mc, t1_mc, fields, level):
+        points = loop["points"]
+        normals = surface_normals(points, ins.tri_all, ins.tets)[ins.surf_nodes]
+        rec, depth_wear, depth_creep = UpdateRecord(t0_mc, t1_mc, split_level=level), np.zeros(len(points)), np.zeros(len(points))
+        new_states = {}
         for surface, f in fields.items():
             frames = surface_frames(f)
             ids = np.asarray(f["node_ids"])
             if surface not in laws:
                 laws[surface] = make_law(surface)
-                states[surface] = laws[surface].initial_state(frames)
-            d, states[surface] = laws[surface].depth(frames, states[surface], update_mc * 1e6)
+            law = laws[surface]
+            state = loop["states"][surface] if surface in loop["states"] else law.initial_state(frames)
+
+            def volume_of(d_ids, ids=ids):
+                d = np.zeros(len(points))
+                d[ids] = d_ids
+                return volume_lost_mm3(points, ins.moved(points, d, normals), ins.tets)
+
+            state, notes = law.for_interval((t0_mc, t1_mc), frames, state, volume_of)
+            d, new_states[surface] = law.depth(frames, state, (t1_mc - t0_mc) * 1e6)
             depth_wear[ids] += d
-            c = np.zeros(len(ids))
-            if creep:
-                p_mean = frames.pressure_mpa.mean(axis=0)
-                h = np.maximum(np.abs(points[ids, 2]) if surface == "articular" else
-                               np.full(len(ids), np.ptp(points[:, 2])), 1e-3)
-                minutes = MINUTES_PER_MC_AT_1HZ * 60.0 / cycles_per_minute
-                c = np.maximum(creep_depth_mm(t1_mc * minutes, p_mean, h) - creep_depth_mm(t0_mc * minutes, p_mean, h), 0)
-                depth_creep[ids] += c
-            on = frames.pressure_mpa.max(axis=0) > 0
-            rec.surfaces[surface] = {
-                "wear_volume_depth_mm3": depth_volume_mm3(d, frames.nodal_area_mm2),
-                "creep_volume_mm3": depth_volume_mm3(c, frames.nodal_area_mm2),
-                "max_wear_depth_mm": float(d.max(initial=0.0)), "max_creep_mm": float(c.max(initial=0.0)),
-                "mean_pressure_mpa": float(np.average(frames.pressure_mpa[:, on].mean(axis=0),
-                                                      weights=frames.nodal_area_mm2[on])) if on.any() else 0.0,
-                "mean_cross_shear": cross_shear_mean(frames),
-                "sliding_distance_mm": float(frames.slip_length_mm.sum(axis=0).max(initial=0.0)),
-                "node_ids": ids, "wear_depth_mm": d, "creep_depth_mm": c,
-            }
-        n_s = normals_all[surf_nodes]
-        wear_only = worn_mesh(points, base.tets, surf_nodes, depth_wear[surf_nodes], n_s, fixed)
-        lost = volume_lost_mm3(points, wear_only, base.tets)
+            c = _creep_depth(points, ids, surface, frames, t0_mc, t1_mc, cycles_per_minute) if creep else np.zeros(len(ids))
+            depth_creep[ids] += c
+            rec.surfaces[surface] = {**_surface_row(d, c, frames), **notes,
+                                     "node_ids": ids, "wear_depth_mm": d, "creep_depth_mm": c}
+        try:
+            lost = volume_lost_mm3(points, ins.moved(points, depth_wear, normals), ins.tets)
+            new_points = ins.moved(points, depth_wear + depth_creep, normals)
+        except InvertedMeshError:
+            if level >= max_splits:
+                raise
+            mid = 0.5 * (t0_mc + t1_mc)
+            advance(t0_mc, mid, fields, level + 1)
+            advance(mid, t1_mc, simulate(loop["records"][-1].worn_msh), level + 1)
+            return
         total_depth = sum(r["wear_volume_depth_mm3"] for r in rec.surfaces.values())
-        for surface, r in rec.surfaces.items():
-            share = r["wear_volume_depth_mm3"] / total_depth if total_depth > 0 else 0.0
-            r["wear_volume_mesh_mm3"] = lost * share
-        new_points = worn_mesh(points, base.tets, surf_nodes, (depth_wear + depth_creep)[surf_nodes], n_s, fixed)
-        creep_total += depth_creep
-        current = write_worn_msh(msh_path, new_points, out_dir / f"worn_{k + 1:02d}.msh")
-        write_stl(new_points, tri_all, out_dir / f"worn_{k + 1:02d}.stl")
-        rec.worn_msh = current
-        points = new_points
-        records.append(rec)
+        for r in rec.surfaces.values():
+            r["wear_volume_mesh_mm3"] = lost * (r["wear_volume_depth_mm3"] / total_depth if total_depth > 0 else 0.0)
+        n = len(loop["records"]) + 1
+        rec.worn_msh = write_worn_msh(msh_path, new_points, out_dir / f"worn_{n:02d}.msh")
+        write_stl(new_points, ins.tri_all, out_dir / f"worn_{n:02d}.stl")
+        loop.update(points=new_points, creep_total=loop["creep_total"] + depth_creep, done_mc=t1_mc,
+                    states={**loop["states"], **new_states})
+        loop["records"].append(rec)
+        if checkpoint is not None:
+            loop["carry"] = dict(carry or {})
+            checkpoint.save(loop)
         if progress:
             progress(rec)
-    return records
+
+    eps = 1e-9 * max(abs(b) for _, b in intervals)
+    for a, b in intervals:
+        if b <= loop["done_mc"] + eps:
+            continue
+        a = max(a, loop["done_mc"])
+        current = loop["records"][-1].worn_msh if loop["records"] else Path(msh_path)
+        advance(a, b, simulate(current), 0)
+    return loop["records"]
 
 
 def frozen_interval_volume_mm3(law, fields: dict, cycles: float) -> float:
@@ -158,8 +264,8 @@ def frozen_interval_volume_mm3(law, fields: dict, cycles: float) -> float:
     return float(np.dot(d, frames.nodal_area_mm2))
 
 
-def interval_rows(records: list, per: int) -> list[dict]:
-    """Group update records into intervals of ``per`` updates, per surface (the weighing intervals).
+def interval_rows(records: list, interval_mc: float) -> list[dict]:
+    """Group update records into the weighing intervals ``[j, j + 1) * interval_mc``, per surface.
 
     Each row: ``surface``, ``interval_start_mc``, ``interval_end_mc``, ``predicted_mm3`` (sum of the
     nodal depth x area volumes), ``predicted_mesh_mm3``, ``creep_volume_mm3``, ``max_wear_depth_mm``
@@ -167,8 +273,10 @@ def interval_rows(records: list, per: int) -> list[dict]:
     """
     rows = []
     for s in sorted(records[0].surfaces):
-        for j in range(0, len(records), per):
-            grp = records[j:j + per]
+        groups: dict = {}
+        for rec in records:
+            groups.setdefault(int(np.floor(rec.start_mc / interval_mc + 1e-9)), []).append(rec)
+        for _, grp in sorted(groups.items()):
             r = [g.surfaces[s] for g in grp]
             rows.append({
                 "surface": s, "interval_start_mc": grp[0].start_mc, "interval_end_mc": grp[-1].end_mc,

@@ -300,12 +300,16 @@ def tet_volume_ratio(old_points, new_points, tets) -> np.ndarray:
     return _signed_vol6(x1, tt) / v0
 
 
+class InvertedMeshError(TkrwearError):
+    """A geometry update would invert tetrahedra (the wear loop may retry it in shorter steps)."""
+
+
 def check_no_inversion(old_points, new_points, tets) -> float:
-    """Raise ``TkrwearError`` if a tetrahedron inverted; return the smallest volume ratio."""
+    """Raise ``InvertedMeshError`` if a tetrahedron inverted; return the smallest volume ratio."""
     r = tet_volume_ratio(old_points, new_points, tets)
     bad = r <= 0
     if np.any(bad):
-        raise TkrwearError(
+        raise InvertedMeshError(
             f"worn mesh: {int(bad.sum())} of {len(r)} tetrahedra inverted (smallest volume ratio "
             f"{r.min():.3g}): the depth is too large for the mesh; refine the mesh near the worn "
             f"surface or shorten the geometric update interval")

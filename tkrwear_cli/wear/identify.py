@@ -19,6 +19,7 @@ Units: k in mm^3/(N m) as the literature quotes it; p S in MPa mm = N/mm; depths
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -26,6 +27,7 @@ import numpy as np
 from tkrwear_cli.errors import TkrwearError
 from tkrwear_cli.wear._params import check_value
 from tkrwear_cli.wear.frames import NMM_PER_NM
+from tkrwear_cli.wear.law_base import WearLaw
 
 #: seed 3.4.1: starting value of the first interval, mm^3/(N m)
 K_START_MM3_PER_NM = 2e-7
@@ -140,3 +142,56 @@ def identify_k(predicted_volume: Callable[[float], float], target_mm3: float, k_
         k = k_new
     raise TkrwearError(f"identify_k: no k within {100 * tol:g} % of the target {target:.6g} mm^3 after {max_iter} "
                        f"predictions; history: {_history_text(history)}")
+
+
+@dataclass(frozen=True)
+class MatchedArchardParams:
+    """Measured interval volumes of one surface and the identification settings.
+
+    ``targets_mm3``: ``{(start_mc, end_mc): volume_mm3}``; ``k_start`` (mm^3/(N m)) starts the first
+    interval, every later one starts at the last identified k; ``tol``: relative volume tolerance.
+    """
+
+    targets_mm3: dict
+    k_start: float = K_START_MM3_PER_NM
+    tol: float = VOLUME_TOL
+
+
+class MatchedArchard(WearLaw):
+    """Archard's law whose k is identified per update interval from a measured volume (seed 3.4).
+
+    In :func:`tkrwear_cli.wear.evolution.evolve`, ``for_interval`` finds k with :func:`identify_k`
+    so that the mesh volume lost by the Archard depth ``k p S N`` (eq. 8) matches the measured
+    volume of that interval; ``depth`` then wears with that k. Not in the user-facing registry
+    (it needs measured data): ``tkrwear identify-k`` builds it. The state is ``{"k": k in force,
+    "k_last": the last identified k}``; an interval without a measured volume wears nothing.
+    Where the closed form of eq. (10) is over 10x away from the start (the backside: ~1e-10
+    against 2e-7), the start is the closed form, since 10 % steps would need ~65 iterations.
+    """
+
+    name = "archard_matched"
+    params_type = MatchedArchardParams
+
+    def initial_state(self, frames):
+        return {"k": 0.0, "k_last": None}
+
+    def for_interval(self, interval_mc, frames, state, mesh_volume_mm3):
+        a, b = interval_mc
+        target = next((v for (aa, bb), v in self.params.targets_mm3.items()
+                       if abs(aa - a) < 1e-9 and abs(bb - b) < 1e-9), None)
+        if target is None:
+            return {**state, "k": 0.0}, {}
+        ps = frames.ps_mpa_mm().sum(axis=0)  # MPa mm per cycle
+        work = float(np.sum(ps * frames.nodal_area_mm2))  # N mm per cycle
+        cycles = (b - a) * 1e6
+        k_eq10 = NMM_PER_NM * target / (work * cycles)
+        k0 = state["k_last"] if state["k_last"] is not None else self.params.k_start
+        if not 0.1 < k0 / k_eq10 < 10.0:
+            k0 = k_eq10
+        k, vol, hist = identify_k(lambda kk: mesh_volume_mm3(archard_depth_mm(kk, ps, cycles)), target, k0,
+                                  self.params.tol)
+        return {"k": k, "k_last": k}, {"measured_mm3": target, "predicted_mm3": vol, "k_mm3_per_nm": k,
+                                       "k_iterations": len(hist), "sum_pSA_n_mm_per_cycle": work}
+
+    def cycle_depth(self, frames, state):
+        return archard_depth_mm(state["k"], frames.ps_mpa_mm().sum(axis=0), 1.0), state

@@ -141,6 +141,16 @@ class WearLaw(ABC):
         """The state before the first cycle (``None`` for history-free laws)."""
         return None
 
+    def for_interval(self, interval_mc: tuple[float, float], frames: SurfaceFrames, state, mesh_volume_mm3):
+        """The state to wear with over the update ``interval_mc = (t0, t1)`` (Mc), and notes for its record.
+
+        ``mesh_volume_mm3(depth_mm)`` is the volume (mm^3) the current insert mesh loses when this
+        surface's nodes (in the frames' order) move by ``depth_mm``. The default changes nothing;
+        a law identified from measured interval volumes
+        (:class:`tkrwear_cli.wear.identify.MatchedArchard`) chooses its factor here.
+        """
+        return state, {}
+
     @abstractmethod
     def cycle_depth(self, frames: SurfaceFrames, state) -> tuple[np.ndarray, object]:
         """Wear depth per node over one gait cycle (mm) and the state after it."""
