@@ -15,7 +15,7 @@ from tkrwear_cli.config.knee import KneeRunConfig
 from tkrwear_cli.fem.knee import Kinematics, PosedCondyle, run_knee_gait
 from tkrwear_cli.geometry.rigid_parts import femoral_component
 
-from conftest import ROOT, amk_config, insert_mesh
+from conftest import amk_config, insert_mesh
 
 #: load-unload: ramp at 0 deg, then AP + IE at peak load, then unload back to neutral
 FRAMES = [

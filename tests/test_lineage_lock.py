@@ -4,7 +4,6 @@ hashed external inputs (issue 15)."""
 import json
 import subprocess
 import sys
-import time
 
 import pytest
 

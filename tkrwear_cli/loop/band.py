@@ -40,7 +40,7 @@ def resample_implants(rows: LoopData, base: np.ndarray, rng) -> tuple[LoopData, 
     """Implants drawn with replacement; draw k is relabelled ``b<k>`` so it is its own cluster."""
     imps = np.unique(rows.implant)
     draw = rng.choice(imps, size=len(imps), replace=True)
-    parts, bases, labels = [], [], []
+    parts, labels = [], []
     for k, g in enumerate(draw):
         m = rows.implant == g
         parts.append(np.flatnonzero(m))

@@ -28,7 +28,7 @@ def run_diagnose_stage(run_dir: Path, measured_csv: Path, effects: list[str] | N
     from tkrwear_cli.io.measured import read_measured
     from tkrwear_cli.loop.diagnose import run_diagnose
     from tkrwear_cli.loop.predictions import read_predictions
-    from tkrwear_cli.loop.report import headline, write_report
+    from tkrwear_cli.loop.report import write_report
 
     if suggest not in SUGGEST:
         raise TkrwearError(f"--suggest {suggest!r}: expected one of {', '.join(SUGGEST)}")

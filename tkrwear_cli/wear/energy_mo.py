@@ -5,9 +5,7 @@ Registered as ``energy_mo`` in :data:`tkrwear_cli.wear.laws.WEAR_LAWS`.
 
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import ClassVar
 
 import numpy as np
 

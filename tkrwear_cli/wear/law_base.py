@@ -6,14 +6,13 @@ See :mod:`tkrwear_cli.wear.laws` for the interface contract and the registry.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
 
 from tkrwear_cli.errors import TkrwearError
-from tkrwear_cli.wear._params import Validated, check_value, param
-from tkrwear_cli.wear.frames import NMM_PER_NM, SurfaceFrames
+from tkrwear_cli.wear._params import check_value
+from tkrwear_cli.wear.frames import SurfaceFrames
 
 # --------------------------------------------------------------------------------------
 # Cross-shear (seed eq. 3)

@@ -20,15 +20,13 @@ Laws are picked by name from :data:`WEAR_LAWS`.
 
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import ClassVar
 
 import numpy as np
 
 from tkrwear_cli.errors import TkrwearError
-from tkrwear_cli.wear._params import Validated, check_value, param
-from tkrwear_cli.wear.frames import NMM_PER_NM, SurfaceFrames
+from tkrwear_cli.wear._params import Validated, param
+from tkrwear_cli.wear.frames import NMM_PER_NM
 from tkrwear_cli.wear.law_base import (  # noqa: F401 (the public names of the laws' package)
     WearLaw, cross_shear, orientation_order, principal_orientation_rad,
 )
