@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 
 from tkrwear_cli.errors import TkrwearError
-from tkrwear_cli.stages.common import run_lock
+from tkrwear_cli.stages.common import require_serial, run_lock
 
 app = typer.Typer(add_completion=False, pretty_exceptions_enable=False, no_args_is_help=True)
 
@@ -46,12 +46,15 @@ def _with_params(params, set_) -> list[str]:
 
 @app.command()
 def mesh(config: Path = typer.Argument(..., help="run configuration (TOML)"), run: Path = RUN,
-         set_: Optional[list[str]] = SET):
+         set_: Optional[list[str]] = SET,
+         allow_large: bool = typer.Option(False, "--allow-large", help="mesh even when the tetrahedron count "
+                                          "estimated before gmsh runs exceeds mesh.max_tetrahedra")):
     """Validate CONFIG and build the part mesh into RUN/mesh/ (msh, XDMF, summary, manifest)."""
     from tkrwear_cli.stages.mesh import run_mesh
 
+    require_serial("mesh")
     with run_lock(run, "mesh"):
-        run_mesh(config, run, set_ or [])
+        run_mesh(config, run, set_ or [], allow_large=allow_large)
 
 
 @app.command()
@@ -77,6 +80,7 @@ def identify_k(run: Path = RUN,
     """Archard factors k_A, k_B per implant and interval, iterated with the geometry update (seed Fig. 20)."""
     from tkrwear_cli.stages.identify_k import run_identify_k
 
+    require_serial("identify-k")
     with run_lock(run, "identify-k"):
         run_identify_k(run, measured, implant, _with_params(params, set_), jobs=jobs)
 
@@ -88,6 +92,7 @@ def predict(run: Path = RUN,
     """Wear (wear.law, default energy_mo) and creep with geometry updates; predicted interval volumes."""
     from tkrwear_cli.stages.predict import run_predict
 
+    require_serial("predict")
     with run_lock(run, "predict"):
         run_predict(run, measured, _with_params(params, set_))
 
@@ -108,6 +113,7 @@ def diagnose(run: Path = RUN,
     """
     from tkrwear_cli.stages.diagnose import run_diagnose_stage
 
+    require_serial("diagnose")
     with run_lock(run, "diagnose"):
         run_diagnose_stage(run, measured, effect, suggest=suggest, n_boot=n_boot)
 
@@ -124,6 +130,7 @@ def synth(run: Path = RUN, out: Path = typer.Option(..., "--out", help="CSV to w
     from tkrwear_cli.config.load import parse_override
     from tkrwear_cli.stages.diagnose import run_synth
 
+    require_serial("synth")
     params = {parse_override(f"p.{p}")[0][-1]: parse_override(f"p.{p}")[1] for p in (param or [])}
     run_synth(run, out, effect, params, seed, noise, implants, measurement)
 
@@ -142,6 +149,7 @@ def calibrate(run: Path = RUN,
     """
     from tkrwear_cli.stages.calibrate import run_calibrate
 
+    require_serial("calibrate")
     with run_lock(run, "calibrate"):
         run_calibrate(run, measured, pin_on_disk, _with_params(params, set_), law=law)
 
@@ -183,13 +191,51 @@ def _print_keys(rows, with_value: bool) -> None:
         typer.echo(f"{r['key']}{variant}{val}    ({meta}){'  ' + r['description'] if r['description'] else ''}")
 
 
+def _sigterm(signum, frame):
+    raise KeyboardInterrupt("SIGTERM")
+
+
 def main() -> None:
-    """Entry point: user errors become one line on stderr and exit status 2."""
+    """Entry point: user errors become one line on stderr and exit status 2.
+
+    Last resorts (the inputs are validated where they are read): an ``OSError`` that no stage
+    turned into a ``TkrwearError`` (a full disk, a permission) is one line naming the file, exit 2;
+    Ctrl-C and SIGTERM are one line, exit 130 (a stage's folder is left as ``stages.common.building``
+    documents).
+    """
+    import signal
+
     try:
-        app(prog_name="tkrwear")
+        signal.signal(signal.SIGTERM, _sigterm)
+    except ValueError:  # not the main thread (an embedding caller)
+        pass
+    from typer.exceptions import Abort, TyperException
+
+    try:
+        code = app(prog_name="tkrwear", standalone_mode=False)
+    except TyperException as e:  # a bad option value, a missing option, an unknown command: one line too
+        ctx = getattr(e, "ctx", None)
+        if type(e).__name__ == "NoArgsIsHelpError":
+            e.show()
+            sys.exit(2)
+        cmd = ctx.command_path if ctx is not None else "tkrwear"
+        print(f"error: {cmd}: {' '.join(e.format_message().split()).rstrip('.')}; see `{cmd} --help`", file=sys.stderr)
+        sys.exit(2)
+    except Abort as e:  # the CLI's form of Ctrl-C (and of SIGTERM, see _sigterm)
+        sig = "SIGTERM" if str(e.__cause__ or "") == "SIGTERM" else "Ctrl-C"
+        print(f"error: interrupted ({sig}); a stage that was running left its previous result or a failed "
+              f"summary (docs/reliability.md)", file=sys.stderr)
+        sys.exit(130)
     except TkrwearError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
+    except OSError as e:
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"error: {where}{e.strerror or e}; expected a readable input and a writable run directory with "
+              f"free space", file=sys.stderr)
+        sys.exit(2)
+    if isinstance(code, int) and code:
+        sys.exit(code)
 
 
 if __name__ == "__main__":

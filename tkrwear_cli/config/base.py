@@ -8,13 +8,52 @@ is the only place that infers it for a file that does not state it.
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict
+import typing
+
+from pydantic import BaseModel, ConfigDict, model_validator
 
 from tkrwear_cli.errors import TkrwearError
 
 
+def _takes_bool(annotation) -> bool:
+    """Whether a field's type admits a boolean anywhere (``bool``, ``bool | None``, ``dict[str, bool]``)."""
+    if annotation is bool:
+        return True
+    return any(_takes_bool(a) for a in typing.get_args(annotation) if not isinstance(a, (str, int, float)))
+
+
+def _is_model(annotation) -> bool:
+    """Whether a field's type is a section (or a union of sections): those check their own keys."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return True
+    return any(_is_model(a) for a in typing.get_args(annotation))
+
+
+def _holds_bool(value) -> bool:
+    if isinstance(value, bool):
+        return True
+    if isinstance(value, dict):
+        return any(_holds_bool(v) for v in value.values())
+    if isinstance(value, (list, tuple)):
+        return any(_holds_bool(v) for v in value)
+    return False
+
+
 class Section(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_bool_for_number(cls, data):
+        """``true`` is not 1.0: refuse a boolean for a key (or an item of a key) that is not boolean
+        (pydantic's lax mode would turn ``size_contact_mm = true`` into 1.0)."""
+        if isinstance(data, dict):
+            for key, value in data.items():
+                f = cls.model_fields.get(key)
+                if f is not None and not _is_model(f.annotation) and _holds_bool(value) and not _takes_bool(f.annotation):
+                    raise ValueError(f"key '{key}' is {str(value).lower()}: expected a number or a string, "
+                                     f"not a boolean")
+        return data
 
 
 def format_validation_error(err, source: str) -> TkrwearError:

@@ -124,6 +124,10 @@ class MeshDesign(Section):
     refine_band_mm: float = Field(0.3, ge=0.0, le=10.0)
     #: distance over which it then grows to the interior size
     grading_distance_mm: float = Field(1.5, gt=0.0, le=30.0)
+    #: refuse, before gmsh runs, a mesh estimated above this many tetrahedra (geometry/size_estimate.py)
+    max_tetrahedra: int = Field(
+        1_000_000, ge=1000, le=10**9, description="refuse, before gmsh runs, a mesh estimated above this many "
+        "tetrahedra (about 3.2 kB of gmsh memory each; geometry/size_estimate.py); `tkrwear mesh --allow-large` overrides")
 
     @model_validator(mode="after")
     def _derive_size(self):

@@ -47,12 +47,35 @@ def read_toml(path: str | Path) -> dict:
     if not path.is_file():
         raise TkrwearError(f"{path}: config file not found")
     try:
-        return tomllib.loads(path.read_text())
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise TkrwearError(f"{path}: not a text file (byte {e.start} is not UTF-8); expected a TOML config") from None
+    except OSError as e:
+        raise TkrwearError(f"{path}: cannot be read ({e.strerror}); expected a readable TOML config") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise TkrwearError(f"{path}: not valid TOML ({e})") from None
 
 
 KINDS = ("benchmark", "knee")
+
+
+def require_sections(data: dict, path) -> None:
+    """Refuse a config file with no section of its kind (an empty file, or only top-level keys).
+
+    An empty file would otherwise mesh the default knee at level medium without a word.
+    """
+    from tkrwear_cli.config.knee import KneeRunConfig
+
+    kind = config_kind(data) if data.get("kind") in (None, *KINDS) else "knee"
+    model = RunConfig if kind == "benchmark" else KneeRunConfig
+    tables = [k for k, v in data.items() if isinstance(v, dict) and k in model.model_fields]
+    if not tables:
+        known = ", ".join(f"[{k}]" for k, f in model.model_fields.items() if k not in ("kind", "name", "conditions"))
+        raise TkrwearError(f"{path}: {'empty config file' if not data else 'no config section'}; expected a "
+                           f"design file with {known} (configs/designs/) or a benchmark with [geometry] "
+                           f"(configs/benchmarks/)")
 
 
 def config_kind(data: dict) -> str:
@@ -82,8 +105,10 @@ def validate(data: dict, source: str):
 
 
 def load_config(path: str | Path, overrides: list[str] | None = None) -> RunConfig:
-    """Read, override and validate a run configuration file."""
-    return validate(apply_overrides(read_toml(path), overrides or []), str(path))
+    """Read, override and validate a run configuration file (a file without sections refused)."""
+    data = read_toml(path)
+    require_sections(data, path)
+    return validate(apply_overrides(data, overrides or []), str(path))
 
 
 def config_to_dict(cfg) -> dict:

@@ -56,6 +56,11 @@ class IndenterSection(Section):
     slide_steps: int = Field(0, ge=0, le=1000)
 
 
+#: the largest benchmark load accepted (N): 7.7x the ISO 14243-3 peak of 2600 N; beyond it the solvers'
+#: penalty forces overflow (a load of 1e300 N reached an OverflowError)
+MAX_LOAD_N = 20000.0
+
+
 class LoadingSection(Section):
     """Force-controlled loading: each entry of ``loads_n`` is reached in ``ramp_steps``."""
 
@@ -67,8 +72,8 @@ class LoadingSection(Section):
     @model_validator(mode="after")
     def _positive(self):
         for i, f in enumerate(self.loads_n):
-            if not (f > 0 and math.isfinite(f)):
-                raise ValueError(f"loading.loads_n[{i}] = {f}: expected a load > 0 N")
+            if not (0 < f <= MAX_LOAD_N and math.isfinite(f)):
+                raise ValueError(f"loading.loads_n[{i}] = {f}: expected a load > 0 N and <= {MAX_LOAD_N:g} N")
         return self
 
 
@@ -105,6 +110,9 @@ class MeshSection(Section):
     geometry_order: int = Field(
         1, ge=1, le=2, description="2: curved (quadratic) tetrahedra, for curved contact surfaces such as the cup"
     )
+    max_tetrahedra: int = Field(
+        1_000_000, ge=1000, le=10**9, description="refuse, before gmsh runs, a mesh estimated above this many "
+        "tetrahedra (about 3.2 kB of gmsh memory each; geometry/size_estimate.py); `tkrwear mesh --allow-large` overrides")
 
 
 class SolverSection(Section):

@@ -119,15 +119,22 @@ def read_commented_csv(path: str | os.PathLike) -> tuple[list[str], list[str], l
     if not path.is_file():
         raise TkrwearError(f"{path}: file not found; expected a CSV file")
     comments, lines = [], []
-    with path.open(newline="", encoding="utf-8") as fh:
-        for lineno, line in enumerate(fh, start=1):
-            s = line.strip()
-            if not s:
-                continue
-            if s.startswith("#"):
-                comments.append(s[1:][1:] if s[1:].startswith(" ") else s[1:])
-                continue
-            lines.append((lineno, line))
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise TkrwearError(f"{path}: not a text file (byte {e.start} is not UTF-8); expected a CSV file") from None
+    except OSError as e:
+        raise TkrwearError(f"{path}: cannot be read ({e.strerror}); expected a readable CSV file") from None
+    if "\x00" in text:
+        raise TkrwearError(f"{path}: holds NUL bytes (a binary file); expected a CSV file")
+    for lineno, line in enumerate(text.splitlines(keepends=True), start=1):
+        s = line.strip()
+        if not s:
+            continue
+        if s.startswith("#"):
+            comments.append(s[1:][1:] if s[1:].startswith(" ") else s[1:])
+            continue
+        lines.append((lineno, line))
     if not lines:
         raise TkrwearError(f"{path}: no header row; expected columns {', '.join(REQUIRED_COLUMNS)}")
     header = [h.strip() for h in next(csv.reader([lines[0][1]]))]
@@ -243,6 +250,10 @@ def validate_measured(data: MeasuredData, linenos, what: str = "line") -> None:
                 f"{where}: field 'interval_end_mc' is {data.interval_end_mc[i]:g}; expected > interval_start_mc "
                 f"({data.interval_start_mc[i]:g})"
             )
+    for s in sorted(set(data.surface.tolist())):
+        if not np.any(data.volume_mm3[data.surface == s] > 0):
+            raise TkrwearError(f"{src}: field 'volume_mm3' is 0 on every {s} {what}; expected measured wear > 0 mm^3 "
+                               f"on at least one (a model cannot be compared with or calibrated on zeros)")
     check_no_overlap(src, data.surface, data.implant, data.condition, data.interval_start_mc, data.interval_end_mc,
                      linenos, what)
 

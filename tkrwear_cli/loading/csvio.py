@@ -130,6 +130,32 @@ def _check_cycle(name: str, table: dict[str, np.ndarray]) -> dict[str, np.ndarra
     return table
 
 
+#: accepted range of every known channel (unit in the name). Assumption, labelled: generous physiological
+#: bounds, several times the ISO 14243-1/-3 ranges (flexion 0-58 deg, axial force 168-2600 N, AP -5.2 to 0 mm,
+#: IE -5.7 to 1.9 deg, AP force -265 to 110 N, IE torque -1000 to 6000 N mm); the axial force is compressive (>= 0)
+CHANNEL_RANGES = {
+    PERCENT_COLUMN: (0.0, 100.0, "% of the cycle"),
+    "flexion_deg": (-30.0, 150.0, "deg"),
+    "axial_force_n": (0.0, 10000.0, "N, compressive"),
+    "ap_displacement_mm": (-30.0, 30.0, "mm"),
+    "ie_rotation_deg": (-45.0, 45.0, "deg"),
+    "ap_force_n": (-5000.0, 5000.0, "N"),
+    "ie_torque_nmm": (-100000.0, 100000.0, "N mm"),
+}
+
+
+def _check_ranges(name: str, table: dict[str, np.ndarray]) -> None:
+    """Refuse a value of a known channel outside :data:`CHANNEL_RANGES` (file, column, row, range)."""
+    for col, v in table.items():
+        if col not in CHANNEL_RANGES:
+            raise TkrwearError(f"{name}: column '{col}' is not a known channel; expected {', '.join(CHANNEL_RANGES)}")
+        lo, hi, unit = CHANNEL_RANGES[col]
+        bad = np.flatnonzero((v < lo) | (v > hi))
+        if bad.size:
+            k = int(bad[0])
+            raise TkrwearError(f"{name}: column '{col}' is {v[k]:g} at row {k + 1}; expected {lo:g} to {hi:g} {unit}")
+
+
 def read_waveform_csv(path: str | Path, kind: str = "displacement") -> Waveform:
     """Read one gait cycle from CSV and validate it.
 
@@ -140,7 +166,8 @@ def read_waveform_csv(path: str | Path, kind: str = "displacement") -> Waveform:
     to 100 included); a 100 % row must repeat the 0 % row within :math:`10^{-3}` of the channel
     range and is then dropped; each channel's last-to-first jump
     :math:`|v(0) - v(p_{last})| \\le 0.2\\,(\\max v - \\min v)`.
-    Extra columns are kept as further channels.
+    Every value within :data:`CHANNEL_RANGES` of its column; a column that is not a known channel
+    is refused.
 
     Parameters
     ----------
@@ -163,6 +190,7 @@ def read_waveform_csv(path: str | Path, kind: str = "displacement") -> Waveform:
     for col in required:
         if col not in table:
             raise TkrwearError(f"{path.name}: missing column '{col}'; expected columns {', '.join(required)} ({kind} control)")
+    _check_ranges(path.name, table)
     table = _check_cycle(path.name, table)
     return Waveform(
         kind="csv",

@@ -64,29 +64,89 @@ def versions() -> dict:
     return out
 
 
+def make_run_dir(run_dir: Path) -> Path:
+    """Create the run directory (the mesh stage's first write); one line when that is impossible."""
+    run_dir = Path(run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise TkrwearError(f"--run {run_dir}: is a file; expected a run directory")
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise TkrwearError(f"--run {run_dir}: cannot create the run directory ({e.strerror})") from None
+    return run_dir
+
+
 def stage_tmp(run_dir: Path, stage: str) -> Path:
     """A fresh hidden build folder for ``stage`` inside the run directory."""
     tmp = run_dir / f".{stage}.tmp"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
+    try:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        tmp.mkdir(parents=True)
+    except OSError as e:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise TkrwearError(f"--run {run_dir}: cannot write the {stage} stage there ({e.strerror}); expected a "
+                           f"writable run directory") from None
     return tmp
 
 
-@contextmanager
-def building(run_dir: Path, stage: str):
-    """Yield a fresh build folder for ``stage``; publish it on success, remove it on error.
+def failure_text(exc: BaseException) -> str:
+    """The one-line reason a stage failed, for its failed summary."""
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted (Ctrl-C or SIGTERM)"
+    if isinstance(exc, TkrwearError):
+        return str(exc)
+    if isinstance(exc, OSError):
+        return f"{exc.strerror or exc}{f' ({exc.filename})' if exc.filename else ''}"
+    return f"{type(exc).__name__}: {exc}"
 
-    Whatever the stage writes becomes ``DIR/<stage>`` only when the block completes, so a
-    failed stage never leaves a half-written folder behind (not even a hidden one).
+
+def record_failure(run_dir: Path, stage: str, exc: BaseException, evidence: dict | None = None) -> Path | None:
+    """Leave the evidence of a failed stage: ``DIR/<stage>/summary.json`` with ``status = "failed"``
+    and ``error`` (no manifest), unless a previous complete result (with its manifest) is there,
+    which is then left as it was. Returns the failed summary's path, or None.
+
+    Best effort: when even that cannot be written (disk full, read-only), nothing is left (no
+    half-written folder), and the stage's own error is what the user sees.
+    """
+    final = Path(run_dir) / stage
+    if (final / MANIFEST).is_file():
+        return None
+    body = {"status": "failed", "stage": stage, "error": failure_text(exc),
+            "failed_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    try:
+        if final.exists():
+            shutil.rmtree(final)  # an earlier failure's evidence
+        final.mkdir(parents=True)
+        try:
+            write_json(final / SUMMARY, {**(evidence or {}), **body})
+        except (TypeError, ValueError):  # evidence that is not plain JSON (NaN): the error alone
+            write_json(final / SUMMARY, body)
+        return final / SUMMARY
+    except OSError:
+        shutil.rmtree(final, ignore_errors=True)
+        return None
+
+
+@contextmanager
+def building(run_dir: Path, stage: str, evidence: dict | None = None):
+    """Yield a fresh build folder for ``stage``; publish it on success; on any failure leave evidence.
+
+    The one place a stage's failure is handled: whatever the stage writes becomes ``DIR/<stage>``
+    only when the block completes. On an exception (a ``TkrwearError``, a solver failure, an
+    ``OSError`` such as a full disk, ``KeyboardInterrupt`` or SIGTERM turned into one by the CLI)
+    the build folder is removed and :func:`record_failure` leaves either the previous complete
+    stage folder or a failed summary (with the ``evidence`` the stage collected so far, e.g. the
+    converged steps) without a manifest; the exception propagates.
     """
     tmp = stage_tmp(run_dir, stage)
     try:
         yield tmp
-    except BaseException:
+        publish(run_dir, stage, tmp)
+    except BaseException as e:
         shutil.rmtree(tmp, ignore_errors=True)
+        record_failure(run_dir, stage, e, evidence)
         raise
-    publish(run_dir, stage, tmp)
 
 
 def publish(run_dir: Path, stage: str, tmp: Path) -> Path:
@@ -97,8 +157,12 @@ def publish(run_dir: Path, stage: str, tmp: Path) -> Path:
         if old.exists():
             shutil.rmtree(old)
         os.replace(final, old)
-        os.replace(tmp, final)
-        shutil.rmtree(old)
+        try:
+            os.replace(tmp, final)
+        except BaseException:
+            os.replace(old, final)  # the previous result back in place
+            raise
+        shutil.rmtree(old, ignore_errors=True)
     else:
         os.replace(tmp, final)
     return final
@@ -170,6 +234,23 @@ def _rank() -> int:
         if os.environ.get(k, "").isdigit():
             return int(os.environ[k])
     return 0
+
+
+def mpi_size() -> int:
+    """The number of processes of the MPI launcher this process runs under (1 outside MPI)."""
+    for k in ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "PMIX_SIZE"):
+        if os.environ.get(k, "").isdigit():
+            return int(os.environ[k])
+    return 1
+
+
+def require_serial(stage: str) -> None:
+    """Refuse a serial stage under ``mpirun -n N`` (N > 1): every rank would run the whole stage on
+    one run directory. Only ``simulate`` is distributed."""
+    n = mpi_size()
+    if n > 1:
+        raise TkrwearError(f"tkrwear {stage} is serial but runs under an MPI launcher with {n} processes; run it "
+                           f"without mpirun (simulate is the stage that runs in parallel)")
 
 
 #: the upstream stages a stage holds a shared lock on while it runs: those it always reads (predict

@@ -32,6 +32,13 @@ def run_diagnose_stage(run_dir: Path, measured_csv: Path, effects: list[str] | N
 
     if suggest not in SUGGEST:
         raise TkrwearError(f"--suggest {suggest!r}: expected one of {', '.join(SUGGEST)}")
+    from tkrwear_cli.loop.effects import EFFECTS
+
+    unknown = [e for e in effects or [] if e not in EFFECTS]
+    if unknown:
+        raise TkrwearError(f"--effect {unknown[0]!r}: not a candidate effect; expected one of {', '.join(EFFECTS)}")
+    if n_boot < 20:
+        raise TkrwearError(f"--n-boot {n_boot}: expected at least 20 bootstrap replicates")
     run_dir, measured_csv = Path(run_dir), Path(measured_csv)
     man = read_manifest(run_dir, "predict")
     if not measured_csv.is_file():
@@ -162,7 +169,21 @@ def run_synth(run_dir: Path, out_csv: Path, form: str | None, params: dict, seed
     from tkrwear_cli.loop.predictions import read_predictions
     from tkrwear_cli.loop.synthesize import TRUTH_FORMS, synthesize
 
-    read_manifest(run_dir, "predict")
+    import math
+
+    if not (math.isfinite(noise) and 0 <= noise <= 2):
+        raise TkrwearError(f"--noise {noise}: expected a relative SD between 0 and 2")
+    if not 1 <= implants <= 1000:
+        raise TkrwearError(f"--implants {implants}: expected 1 to 1000 simulated implants")
+    if seed < 0:
+        raise TkrwearError(f"--seed {seed}: expected a seed >= 0")
+    out_csv = Path(out_csv)
+    if out_csv.is_dir():
+        raise TkrwearError(f"--out {out_csv}: is a directory; expected the path of the CSV file to write")
+    if not out_csv.parent.is_dir():
+        raise TkrwearError(f"--out {out_csv}: folder {out_csv.parent} does not exist; expected a CSV path in an "
+                           f"existing folder")
+    read_manifest(Path(run_dir), "predict")
     if form is not None and form not in TRUTH_FORMS:
         raise TkrwearError(f"--effect {form!r}: expected one of {', '.join(TRUTH_FORMS)}")
     base = read_predictions(Path(run_dir) / "predict" / INTERVALS)

@@ -5,26 +5,45 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from tkrwear_cli.config.load import apply_overrides, config_kind, config_to_dict, read_toml, validate
+from tkrwear_cli.config.load import (
+    apply_overrides, config_kind, config_to_dict, read_toml, require_sections, validate,
+)
 from tkrwear_cli.io.atomic import write_json
 from tkrwear_cli.io.meshfiles import read_mesh
 from tkrwear_cli.stages.runconfig import CONFIG_FILE, MESH_FILE
-from tkrwear_cli.stages.common import SUMMARY, building, external_file_records, file_record, write_manifest
+from tkrwear_cli.stages.common import (
+    SUMMARY, building, external_file_records, file_record, make_run_dir, write_manifest,
+)
 
 
 
-def run_mesh(config_path: Path, run_dir: Path, overrides: list[str] | None = None, progress=print) -> dict:
-    """Build the mesh of the configured part into ``run_dir/mesh`` and return its summary."""
+def run_mesh(config_path: Path, run_dir: Path, overrides: list[str] | None = None, progress=print,
+             allow_large: bool = False) -> dict:
+    """Build the mesh of the configured part into ``run_dir/mesh`` and return its summary.
+
+    The tetrahedron count is estimated before gmsh runs and a mesh above ``mesh.max_tetrahedra``
+    refused unless ``allow_large`` (:func:`~tkrwear_cli.geometry.size_estimate.check_mesh_size`).
+    """
+    from tkrwear_cli.geometry.size_estimate import check_mesh_size
+
     config_path, run_dir = Path(config_path), Path(run_dir)
-    data = apply_overrides(read_toml(config_path), overrides or [])
+    raw = read_toml(config_path)
+    require_sections(raw, config_path)
+    data = apply_overrides(raw, overrides or [])
     cfg = validate(data, str(config_path))
-    run_dir.mkdir(parents=True, exist_ok=True)
+    if config_kind(data) == "knee":  # the waveform (gait.csv_path) validated before gmsh runs
+        from tkrwear_cli.loading.cycle import gait_cycle
+
+        gait_cycle(cfg.gait)
+    estimate = check_mesh_size(cfg, f"{config_path}{' (with --set)' if overrides else ''}", allow_large)
+    make_run_dir(run_dir)
     with building(run_dir, "mesh") as tmp:
         t0 = time.perf_counter()
         kind = config_kind(data)
         summary = _mesh_benchmark(cfg, tmp, progress) if kind == "benchmark" else _mesh_knee(cfg, tmp, progress)
         _write_xdmf(tmp / MESH_FILE, tmp / "part.xdmf")
-        summary.update({"config_kind": kind, "wall_s": time.perf_counter() - t0})
+        summary.update({"config_kind": kind, "wall_s": time.perf_counter() - t0,
+                        "tetrahedra_estimated_before_meshing": round(estimate)})
         snapshot = config_to_dict(cfg)
         write_json(tmp / CONFIG_FILE, snapshot)
         write_json(tmp / SUMMARY, summary)

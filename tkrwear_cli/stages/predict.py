@@ -63,6 +63,10 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
         raise TkrwearError(f"{run_dir}: predict needs a knee run (a design config), not a benchmark part")
     if measured_csv is not None and not Path(measured_csv).is_file():
         raise TkrwearError(f"{measured_csv}: measured-data file not found")
+    if measured_csv is not None:  # validated now, not after the whole wear loop
+        from tkrwear_cli.io.measured import read_measured
+
+        read_measured(measured_csv)
     w = cfg.wear
     per = int(round(INTERVAL_MC / w.update_mc))
     if per < 1 or abs(per * w.update_mc - INTERVAL_MC) > 1e-9:
@@ -258,7 +262,7 @@ def _errors_against(rows: list[dict], measured: dict) -> dict:
     errors: dict = {}
     for r in rows:
         key = (r["surface"], r["condition"], round(r["interval_start_mc"], 9), round(r["interval_end_mc"], 9))
-        if key in measured:
+        if key in measured and measured[key][0] > 0:  # (an error in % of a zero mean is undefined)
             mean, sd, _ = measured[key]
             r.update({"volume_mm3": mean, "volume_sd_mm3": sd, "error_pct": 100 * (r["predicted_mm3"] - mean) / mean})
             errors.setdefault(r["surface"], []).append(r["error_pct"])

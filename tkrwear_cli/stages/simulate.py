@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import shutil
 import time
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -19,9 +20,7 @@ from tkrwear_cli.config.load import config_to_dict
 from tkrwear_cli.config.schema import RunConfig
 from tkrwear_cli.errors import ConvergenceError, TkrwearError
 from tkrwear_cli.io.atomic import write_json
-from tkrwear_cli.stages.common import (
-    SUMMARY, building, input_records, publish, read_manifest, stage_tmp, write_manifest,
-)
+from tkrwear_cli.stages.common import SUMMARY, building, input_records, read_manifest, write_manifest
 from tkrwear_cli.stages.runconfig import CONFIG_FILE, MESH_FILE, effective_config
 
 FIELD_ARRAYS = ("pressure_mpa", "slip_mm", "shear_traction_mpa", "displacement_mm", "gap_mm")
@@ -38,36 +37,42 @@ def run_simulate(run_dir: Path, overrides: list[str] | None = None, progress=pri
     if cfg.kind == "knee":
         return _run_knee_stage(run_dir, man, cfg, overrides or [], progress)
     say = progress if comm.rank == 0 else (lambda *_: None)
-    tmp = stage_tmp(run_dir, "simulate") if comm.rank == 0 else run_dir / ".simulate.tmp"
-    comm.barrier()
-    t0 = time.perf_counter()
-    if cfg.material.is_rigid:
-        steps, error, fields, meta = _run_rigid(cfg, say)
-    else:
-        steps, error, fields, meta = _run_fe(run_dir / "mesh" / MESH_FILE, cfg, tmp, say, comm)
-    summary = {
-        "status": "complete" if error is None else "failed",
-        "error": None if error is None else str(error),
-        "material": cfg.material.name, "contact_model": meta["contact_model"],
-        "geometry": cfg.geometry.kind, "symmetry": cfg.geometry.symmetry,
-        "friction_coefficient": cfg.contact.friction_coefficient,
-        "mpi_ranks": comm.size, **{k: v for k, v in meta.items() if k != "contact_model"},
-        "wall_s": time.perf_counter() - t0,
-        "steps": steps,
-    }
-    if comm.rank == 0:
-        if fields:
-            _write_fields(tmp, "contact", fields, cfg, meta)
-        write_json(tmp / SUMMARY, summary)
-        if error is None:
-            snapshot = config_to_dict(cfg)
-            write_manifest(tmp, "simulate", input_records(run_dir, man, [MESH_FILE, CONFIG_FILE]),
-                           {**snapshot, "overrides": list(overrides or [])}, run_dir,
-                           final_dir=run_dir / "simulate")
-        publish(run_dir, "simulate", tmp)
-    comm.barrier()
-    if error is not None:
-        raise error
+    import os
+
+    if not comm.bcast(os.access(run_dir, os.W_OK) if comm.rank == 0 else None, root=0):  # all ranks refuse alike
+        raise TkrwearError(f"--run {run_dir}: not writable; expected a writable run directory")
+    evidence: dict = {}  # the converged steps, for the failed summary
+    ctx = building(run_dir, "simulate", evidence) if comm.rank == 0 else nullcontext(run_dir / ".simulate.tmp")
+    try:
+        with ctx as tmp:
+            comm.barrier()
+            t0 = time.perf_counter()
+            if cfg.material.is_rigid:
+                steps, error, fields, meta = _run_rigid(cfg, say)
+            else:
+                steps, error, fields, meta = _run_fe(run_dir / "mesh" / MESH_FILE, cfg, tmp, say, comm)
+            summary = {
+                "status": "complete",
+                "material": cfg.material.name, "contact_model": meta["contact_model"],
+                "geometry": cfg.geometry.kind, "symmetry": cfg.geometry.symmetry,
+                "friction_coefficient": cfg.contact.friction_coefficient,
+                "mpi_ranks": comm.size, **{k: v for k, v in meta.items() if k != "contact_model"},
+                "wall_s": time.perf_counter() - t0,
+                "steps": steps,
+            }
+            if error is not None:
+                evidence.update({k: v for k, v in summary.items() if k != "status"})
+                raise error
+            if comm.rank == 0:
+                if fields:  # (the rigid-body models give none)
+                    _write_fields(tmp, "contact", fields, cfg, meta)
+                write_json(tmp / SUMMARY, summary)
+                snapshot = config_to_dict(cfg)
+                write_manifest(tmp, "simulate", input_records(run_dir, man, [MESH_FILE, CONFIG_FILE]),
+                               {**snapshot, "overrides": list(overrides or [])}, run_dir,
+                               final_dir=run_dir / "simulate")
+    finally:
+        comm.barrier()  # no rank leaves (and makes mpirun stop the others) before rank 0 has written
     say(f"simulate: {len(steps)} steps in {summary['wall_s']:.1f} s -> {run_dir / 'simulate'}")
     return summary
 
@@ -213,6 +218,8 @@ def _knee_stage_rank0(run_dir, man, cfg, overrides, progress, ck, ranks: int) ->
             fields, frames, meta = knee_fields(cfg, run_dir / "mesh" / MESH_FILE, progress=progress, checkpoint=ck,
                                                chain=chain)
         except ConvergenceError as e:
+            if ck is None or not ck.dir.is_dir() or not any(ck.dir.iterdir()):
+                raise  # nothing kept to continue from (the rigid fast path's frames are independent)
             raise ConvergenceError(f"{e}; the converged frames are kept in {ck.dir}: rerun `tkrwear simulate --run "
                                    f"{run_dir}` (solver settings may change) to continue from there") from None
         if meta.get("resumed_from"):
