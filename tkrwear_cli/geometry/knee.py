@@ -245,6 +245,10 @@ def _mesh_tag_write(gmsh, design: KneeDesign, vols, msh_path, t0: float) -> dict
             m.addPhysicalGroup(2, groups[tag], tag=int(tag), name=tag.name)
     m.addPhysicalGroup(3, [v[1] for v in vols], tag=int(VolumeTag.PART), name=VolumeTag.PART.name)
 
+    missing = [t.name for t in EXPECTED_TAGS[design.lock.kind] if not groups[t]]
+    if missing:
+        raise TkrwearError(f"insert: no face is tagged {', '.join(missing)} by the rules of docs/geometry.md; expected "
+                           f"a {design.lock.kind} insert (lock.kind) in the frame of docs/geometry.md")
     h = float(design.mesh.size_contact_mm)
     hmax = h * design.mesh.interior_size_factor
     refined = [f for t in REFINED_TAGS for f in groups[t]]

@@ -31,10 +31,8 @@ def run_mesh(config_path: Path, run_dir: Path, overrides: list[str] | None = Non
     require_sections(raw, config_path)
     data = apply_overrides(raw, overrides or [])
     cfg = validate(data, str(config_path))
-    if config_kind(data) == "knee":  # the waveform (gait.csv_path) validated before gmsh runs
-        from tkrwear_cli.loading.cycle import gait_cycle
-
-        gait_cycle(cfg.gait)
+    if config_kind(data) == "knee":
+        _check_knee_inputs(cfg)
     estimate = check_mesh_size(cfg, f"{config_path}{' (with --set)' if overrides else ''}", allow_large)
     make_run_dir(run_dir)
     with building(run_dir, "mesh") as tmp:
@@ -54,6 +52,21 @@ def run_mesh(config_path: Path, run_dir: Path, overrides: list[str] | None = Non
     progress(f"mesh: {summary['nodes']} nodes, {summary['tetrahedra']} tetrahedra, "
              f"min quality {summary['quality_min_sicn']:.3f} -> {run_dir / 'mesh'}")
     return summary
+
+
+def _check_knee_inputs(cfg) -> None:
+    """Before gmsh runs: the waveform (``gait.csv_path`` read and range-checked), the settings the
+    knee solver cannot honour (a CAD tray, a CAD femur on the deformable gait, a force-controlled
+    waveform) and a CAD femur (read; a closed, manifold surface) -- refused now, not at simulate."""
+    from tkrwear_cli.loading.cycle import gait_cycle
+    from tkrwear_cli.stages.knee import check_solver_settings
+
+    gait_cycle(cfg.gait)
+    check_solver_settings(cfg)
+    if cfg.cad is not None and cfg.cad.femur_mesh:
+        from tkrwear_cli.geometry.cad import load_rigid_surface
+
+        load_rigid_surface(cfg.cad.femur_mesh, field_name="cad.femur_mesh", name="femur")
 
 
 def _mesh_benchmark(cfg, tmp: Path, progress) -> dict:
