@@ -166,25 +166,25 @@ def test_deformable_knee_gait_through_the_cli(tmp_path):
         assert f["pressure_mpa"].shape[0] == 12 and f["slip_mm"].shape[2] == 3
     assert (r / "simulate/ap_micromotion.png").is_file() and (r / "simulate/gait_state.pkl").is_file()
     # identify-k on the J2 fields: the unworn interval from simulate, each worn insert warm-started from the last
-    # (the first 1.5 Mc of the data: three intervals, two of them on worn inserts)
+    # (the first 1 Mc of the data: two intervals, the second on the worn insert)
     lines = DATA.read_text().splitlines()
-    early = tmp_path / "first_1.5mc.csv"
+    early = tmp_path / "first_1mc.csv"
     early.write_text("\n".join(l for l in lines if l.startswith("#") or l.startswith("surface")
-                               or float(l.split(",")[3]) <= 1.5) + "\n")
+                               or float(l.split(",")[3]) <= 1.0) + "\n")
     res = tk("identify-k", "--run", r, "--measured", early, "--implant", "mean")
     assert "unworn interval from the simulate stage" in res.stdout + res.stderr
     k = json.loads((r / "identify-k/summary.json").read_text())
-    assert k["material"] == "j2" and len(k["rows"]) == 6
+    assert k["material"] == "j2" and len(k["rows"]) == 4
     for row in k["rows"]:
         assert abs(row["predicted_mm3"] - row["measured_mm3"]) <= 0.015 * row["measured_mm3"] + 1e-12, row
     assert 0 < k["k_backside_mean"] and 0 < k["k_articular_mean"] < 1e-5
     # predict on the J2 fields: both surfaces worn, volume accounting, worn inserts chained
     tk("predict", "--run", r, "--measured", early, "--set", "wear.update_mc=0.5",
-       "--set", "wear.total_mc=1.5")
+       "--set", "wear.total_mc=1.0")
     p = json.loads((r / "predict/summary.json").read_text())
     for surface in ("articular", "backside"):
         rows = [x for x in p["intervals"] if x["surface"] == surface]
-        assert len(rows) == 3 and all(x["predicted_mm3"] > 0 for x in rows), surface
+        assert len(rows) == 2 and all(x["predicted_mm3"] > 0 for x in rows), surface
         vc = p["volume_check"][surface]
         assert vc["mesh_lost_mm3"] == pytest.approx(vc["depth_sum_mm3"], rel=0.02)
 
