@@ -210,3 +210,27 @@ def test_predict_stopped_after_an_update_resumes_there_with_the_same_intervals(r
     assert any("resumed after 0.5 Mc" in m for m in map(str, said))
     assert [r["predicted_mm3"] for r in again] == pytest.approx([r["predicted_mm3"] for r in whole], rel=1e-12)
     assert not (run / PARTIAL).exists()
+
+
+def test_identify_k_stopped_mid_chain_resumes_there_with_the_same_k(run, tmp_path):
+    from tkrwear_cli.stages.identify_k import PARTIAL, run_identify_k
+
+    lines = DATA.read_text().splitlines()
+    head = [l for l in lines if l.startswith("#")] + [next(l for l in lines if l.startswith("surface"))]
+    body = [l for l in lines if not l.startswith("#") and l.split(",")[0] == "articular"
+            and l.split(",")[1] == "1" and float(l.split(",")[3]) <= 1.5]
+    csv = tmp_path / "one.csv"
+    csv.write_text("\n".join(head + body) + "\n")
+    whole = run_identify_k(run, csv, "all", progress=lambda *_: None, jobs=1)["rows"]
+
+    def stop_after_second_interval(msg):
+        if "0.5-1.0 Mc: k =" in str(msg):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_identify_k(run, csv, "all", progress=stop_after_second_interval, jobs=1)
+    said = []
+    again = run_identify_k(run, csv, "all", progress=said.append, jobs=1)["rows"]
+    assert any("resumed after 1 Mc" in m for m in map(str, said)), said
+    assert [r["k_mm3_per_nm"] for r in again] == [r["k_mm3_per_nm"] for r in whole]
+    assert len(again) == 3 and not (run / PARTIAL).exists()

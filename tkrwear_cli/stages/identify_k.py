@@ -9,6 +9,7 @@ volume within ``wear.k_tolerance``; move the surface by that depth; next interva
 from __future__ import annotations
 
 import csv
+import shutil
 import time
 from pathlib import Path
 
@@ -50,9 +51,12 @@ def _implant_chain(cfg, run_dir: Path, imp: str, by_surface: dict, unworn: dict,
 
     The first interval uses ``unworn`` (fields, meta and gait state of the unworn insert);
     every worn insert continues from the previous one's gait state. No creep: the measured
-    volumes are gravimetric. Writes the worn meshes ``tmp/worn/<implant>/worn_<j>.msh`` and
-    returns the k rows.
+    volumes are gravimetric. Saved after every interval in ``DIR/identify-k.partial/<implant>/``
+    and resumed from there after a stop. Moves the worn meshes to ``tmp/worn/<implant>/worn_<j>.msh``
+    and returns the k rows.
     """
+    import shutil
+
     from tkrwear_cli.stages.knee import knee_fields
     from tkrwear_cli.wear.evolution import evolve
     from tkrwear_cli.wear.identify import MatchedArchard, MatchedArchardParams
@@ -81,12 +85,43 @@ def _implant_chain(cfg, run_dir: Path, imp: str, by_surface: dict, unworn: dict,
                          f"{r['measured_mm3']:.3f} mm^3, {time.perf_counter() - t0:.0f} s)")
 
     intervals = sorted({(a, b) for r in by_surface.values() for a, b, _ in r})
-    records = evolve(msh0, simulate, make_law, intervals, tmp / "worn" / imp, creep=False, progress=report, max_splits=0)
+    ck = _chain_checkpoint(run_dir, cfg, imp, by_surface)
+    saved = ck.load()
+    if saved is None:
+        shutil.rmtree(ck.dir, ignore_errors=True)
+    else:
+        chain.update(saved["carry"]["chain"])
+        gaits.extend(saved["carry"]["gaits"])
+        progress(f"  implant {imp}: resumed after {saved['done_mc']:g} Mc ({ck.path})")
+    records = evolve(msh0, simulate, make_law, intervals, ck.dir, creep=False, progress=report, max_splits=0,
+                     checkpoint=ck, carry={"chain": chain, "gaits": gaits})
+    (tmp / "worn" / imp).mkdir(parents=True, exist_ok=True)
+    for p in sorted(ck.dir.glob("worn_*")):
+        p.replace(tmp / "worn" / imp / p.name)
     return [{"implant": imp, "surface": surface, "interval_start_mc": rec.start_mc, "interval_end_mc": rec.end_mc,
              **{k: r[k] for k in ("measured_mm3", "predicted_mm3", "k_mm3_per_nm", "k_iterations", "max_wear_depth_mm",
                                   "sum_pSA_n_mm_per_cycle")},
              "gait_cycles": gait.get("cycles_run"), "gait_wall_s": round(float(gait["wall_s"]), 1)}
             for rec, gait in zip(records, gaits) for surface, r in rec.surfaces.items() if "k_mm3_per_nm" in r]
+
+
+#: the implant chains' restart files, kept until identify-k completes
+PARTIAL = "identify-k.partial"
+
+
+def _chain_checkpoint(run_dir: Path, cfg, imp: str, by_surface: dict):
+    """One implant chain's restart file, keyed by the mesh, the config and the measured volumes."""
+    import hashlib
+    import json
+
+    from tkrwear_cli.config.load import config_to_dict
+    from tkrwear_cli.wear.evolution import LoopCheckpoint
+
+    mesh = read_manifest(run_dir, "mesh")
+    mesh_sha = next((r["sha256"] for r in mesh.get("outputs", []) if r["path"].endswith(MESH_FILE)), "")
+    blob = json.dumps({"mesh": mesh_sha, "config": config_to_dict(cfg), "implant": imp, "targets": by_surface},
+                      sort_keys=True, default=str)
+    return LoopCheckpoint(run_dir / PARTIAL / imp, hashlib.sha256(blob.encode()).hexdigest())
 
 
 def _print_prefixed(prefix: str):
@@ -212,6 +247,7 @@ def run_identify_k(run_dir: Path, measured_csv: Path, implant: str = "all", over
 
         write_manifest(tmp, "identify-k", inputs, {**config_to_dict(cfg), "implant": implant}, run_dir,
                        final_dir=run_dir / "identify-k")
+    shutil.rmtree(run_dir / PARTIAL, ignore_errors=True)
     ka, sa = summary["k_articular_mean"], summary["k_articular_sd"]
     progress(f"identify-k: k_A = {ka:.3e} +- {sa or 0:.2e} mm^3/(N m) (thesis 1.03e-07 +- 0.22e-07); "
              f"k_B = {summary['k_backside_mean']} -> {run_dir / 'identify-k'}")
