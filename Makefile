@@ -22,7 +22,7 @@ setup: $(STAMP)
 	@echo "tkrwear installed: $(VENV)/bin/tkrwear"
 
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest -q -x tests
+	$(VENV)/bin/python -m pytest -q -x -n 2 --dist loadfile tests
 
 demo: $(STAMP)
 	@bash scripts/demo.sh

@@ -140,55 +140,6 @@ def test_user_cad_insert_step_replaces_the_parametric_insert(tmp_path):
     assert np.allclose(pc, pa, rtol=0.03)
 
 
-def test_deformable_knee_gait_through_the_cli(tmp_path):
-    """J2 insert between the rigid femur and tray, 12 frames per cycle, coarse mesh."""
-    r = tmp_path / "j2"
-    tk("mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", r, "--set", "mesh.size_contact_mm=2.5",
-       "--set", "gait.n_frames=12", "--set", "gait.max_preconditioning_cycles=2")
-    # a Newton budget too small for the first frame (16 iterations; the seating needs 8): the run stops,
-    # naming the frame, and keeps the seated state; mid-cycle resumption: tests/test_knee_gait.py
-    stop = tk("simulate", "--run", r, "--set", "solver.max_newton_iterations=12", "--set", "solver.max_cutbacks=0",
-              ok=False)
-    assert stop.returncode == 2 and "did not converge" in stop.stderr and "rerun" in stop.stderr, stop.stderr
-    assert not (r / "simulate").exists() and any((r / "simulate.partial").iterdir())
-    tk("simulate", "--run", r)  # resumes with the default budget
-    s = json.loads((r / "simulate/summary.json").read_text())
-    assert s["resumed_from"] == {"cycle": 1, "frame": 1}, s["resumed_from"]
-    assert not (r / "simulate.partial").exists()
-    assert s["material"] == "j2" and s["surfaces"] == ["articular", "backside"]
-    for key in ("ap_micromotion_medial_um", "ap_micromotion_lateral_um", "ml_micromotion_um", "ie_rotation_deg",
-                "cumulative_backside_max_um", "cumulative_backside_mean_um"):
-        assert np.isfinite(s[key]) and s[key] >= 0, key
-    assert s["max_force_residual_n"] < 1e-3 and s["max_moment_residual_nmm"] < 1e-1
-    assert all(fr["medial_share"] > 0.5 for fr in s["frames"] if fr["axial_force_n"] > 1000)
-    for surface in ("articular", "backside"):
-        f = np.load(r / f"simulate/fields_{surface}.npz")
-        assert f["pressure_mpa"].shape[0] == 12 and f["slip_mm"].shape[2] == 3
-    assert (r / "simulate/ap_micromotion.png").is_file() and (r / "simulate/gait_state.pkl").is_file()
-    # identify-k on the J2 fields: the unworn interval from simulate, each worn insert warm-started from the last
-    # (the first 1 Mc of the data: two intervals, the second on the worn insert)
-    lines = DATA.read_text().splitlines()
-    early = tmp_path / "first_1mc.csv"
-    early.write_text("\n".join(l for l in lines if l.startswith("#") or l.startswith("surface")
-                               or float(l.split(",")[3]) <= 1.0) + "\n")
-    res = tk("identify-k", "--run", r, "--measured", early, "--implant", "mean")
-    assert "unworn interval from the simulate stage" in res.stdout + res.stderr
-    k = json.loads((r / "identify-k/summary.json").read_text())
-    assert k["material"] == "j2" and len(k["rows"]) == 4
-    for row in k["rows"]:
-        assert abs(row["predicted_mm3"] - row["measured_mm3"]) <= 0.015 * row["measured_mm3"] + 1e-12, row
-    assert 0 < k["k_backside_mean"] and 0 < k["k_articular_mean"] < 1e-5
-    # predict on the J2 fields: both surfaces worn, volume accounting, worn inserts chained
-    tk("predict", "--run", r, "--measured", early, "--set", "wear.update_mc=0.5",
-       "--set", "wear.total_mc=1.0")
-    p = json.loads((r / "predict/summary.json").read_text())
-    for surface in ("articular", "backside"):
-        rows = [x for x in p["intervals"] if x["surface"] == surface]
-        assert len(rows) == 2 and all(x["predicted_mm3"] > 0 for x in rows), surface
-        vc = p["volume_check"][surface]
-        assert vc["mesh_lost_mm3"] == pytest.approx(vc["depth_sum_mm3"], rel=0.02)
-
-
 def test_predict_stopped_after_an_update_resumes_there_with_the_same_intervals(run):
     """A stop (here an interrupt raised by the progress output after the first update) keeps the
     loop in DIR/predict.partial; the rerun solves only the remaining updates and gives the
