@@ -13,7 +13,7 @@ import pytest
 import dolfinx_solver  # noqa: F401  (before dolfinx)
 from tkrwear_cli.config.knee import KneeRunConfig
 from tkrwear_cli.fem.knee import Kinematics, PosedCondyle, run_knee_gait
-from tkrwear_cli.geometry.rigid_parts import femoral_component
+from tkrwear_cli.contact.rigid_parts import femoral_component
 
 from conftest import amk_config, insert_mesh
 

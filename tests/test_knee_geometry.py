@@ -19,7 +19,7 @@ from tkrwear_cli.geometry.knee import (
     export_insert_step,
     insert_top_z,
 )
-from tkrwear_cli.geometry.rigid_parts import (
+from tkrwear_cli.contact.rigid_parts import (
     FemoralCondyle,
     RoundedRectWall,
     femoral_component,
@@ -208,7 +208,7 @@ def test_previews_written(built, tmp_path):
     from tkrwear_cli.geometry.previews import render_previews
 
     d, _, path = built["amk"]
-    paths = render_previews(path, d, tmp_path)
+    paths = render_previews(path, d, femoral_component(d, 0.0), tmp_path)
     assert len(paths) == 3 and all(p.stat().st_size > 10_000 for p in paths)
 
 

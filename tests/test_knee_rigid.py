@@ -151,7 +151,7 @@ def test_report_cycle_time(j2rb_cycle):
 
 def test_gap_matches_femoral_component_placed_by_inverse_tray_motion(surface):
     """No IE / tilt: the femur in the insert frame is femoral_component(flexion, (0, -ap, dz))."""
-    from tkrwear_cli.geometry.rigid_parts import femoral_component
+    from tkrwear_cli.contact.rigid_parts import femoral_component
 
     cfg = _cfg()
     model = _model(surface, "rigid_j2rb", cfg)

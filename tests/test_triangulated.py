@@ -14,9 +14,9 @@ from tkrwear_cli.config.design import KneeDesign, PfcRimLock, load_design
 from tkrwear_cli.contact.triangle_search import closest_point_barycentric
 from tkrwear_cli.contact.triangulated import TriangulatedSurface
 from tkrwear_cli.errors import TkrwearError
-from tkrwear_cli.geometry.cad import classify_tray_triangles, femur_from_cad, tray_from_cad
+from tkrwear_cli.contact.cad import classify_tray_triangles, femur_from_cad, tray_from_cad
 from tkrwear_cli.geometry.gmsh_session import gmsh_session
-from tkrwear_cli.geometry.rigid_parts import femoral_component, tray
+from tkrwear_cli.contact.rigid_parts import femoral_component, tray
 from tkrwear_cli.geometry.tags import SurfaceTag
 
 RNG = np.random.default_rng(20240607)

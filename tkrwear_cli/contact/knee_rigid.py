@@ -1,7 +1,7 @@
 """Rigid-body fast path of the knee gait simulation (pure NumPy; docs/knee_rigid.md).
 
 Frame by frame through the gait cycle, the rigid femoral component
-(:func:`tkrwear_cli.geometry.rigid_parts.femoral_component`) is placed against the rigid
+(:func:`tkrwear_cli.contact.rigid_parts.femoral_component`) is placed against the rigid
 articular surface of the insert mesh; each surface node carries the pressure of a
 pressure-overclosure law (:func:`tkrwear_cli.contact.rigid_body.make_pressure_model`,
 seed Table 4 / eq. 1) and the femur's vertical position and varus-valgus tilt follow from
@@ -14,7 +14,7 @@ ISO 14243-3 (seed 3.2.1): the tray, and the insert fixed to it, translates by th
 displacement ``a`` along +y and rotates by the IE angle ``psi`` about +z through the origin
 (stem axis in the backside plane): ``X = Q x + a e_y`` with ``Q = R_z(psi)`` (right-handed
 about +z). The femur rotates by the flexion angle ``phi`` about its flexion axis (parallel
-to x through ``A = (0, y_a, z_a)``, :class:`~tkrwear_cli.geometry.rigid_parts.FemoralCondyle`
+to x through ``A = (0, y_a, z_a)``, :class:`~tkrwear_cli.contact.rigid_parts.FemoralCondyle`
 ``axis_yz``) and is free to move vertically (``dz``) and to tilt in varus-valgus (rotation
 ``beta`` about the AP direction through ``A``, positive about +y: the medial condyle goes
 down). A femur material point ``xi`` (the femur frame = insert frame at 0 deg, zero offset)
@@ -83,7 +83,7 @@ from scipy.optimize import brentq
 from tkrwear_cli.config.knee import KneeRunConfig
 from tkrwear_cli.contact.rigid_body import make_pressure_model
 from tkrwear_cli.errors import ConvergenceError, TkrwearError
-from tkrwear_cli.geometry.rigid_parts import femoral_component
+from tkrwear_cli.contact.rigid_parts import femoral_component
 from tkrwear_cli.contact.rigid_pose import (  # noqa: F401 (the fast path's public names)
     ARTICULAR_TAGS, ArticularSurface, FemurPose, read_articular_surface, shear_traction, slip_increment,
 )
@@ -130,7 +130,7 @@ class KneeRigidModel:
         self.x_load = float(load_offset_mm)
         cad = getattr(design, "cad", None)
         if cad is not None and cad.femur_mesh:
-            from tkrwear_cli.geometry.cad import femur_axis_yz, femur_from_cad
+            from tkrwear_cli.contact.cad import femur_axis_yz, femur_from_cad
 
             self.condyles = femur_from_cad(cad.femur_mesh, design)
             ay, az = femur_axis_yz(design)

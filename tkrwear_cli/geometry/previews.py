@@ -20,7 +20,6 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 from tkrwear_cli.config.design import KneeDesign
-from tkrwear_cli.geometry.rigid_parts import femoral_component
 from tkrwear_cli.geometry.tags import SurfaceTag
 from tkrwear_cli.io.meshfiles import read_mesh
 
@@ -96,8 +95,13 @@ def section_segments(pts, tri, x0: float) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(segs).reshape(-1, 2, 2), np.asarray(idx, dtype=int)
 
 
-def render_previews(msh_path, design: KneeDesign, out_dir, stem: str | None = None) -> list[Path]:
-    """Write the three previews of ``msh_path`` into ``out_dir``; returns their paths."""
+def render_previews(msh_path, design: KneeDesign, condyles, out_dir, stem: str | None = None) -> list[Path]:
+    """Write the three previews of ``msh_path`` into ``out_dir``; returns their paths.
+
+    ``condyles``: the femoral condyles at 0 deg flexion whose sagittal profiles the sections show
+    (``tkrwear_cli.contact.rigid_parts.femoral_component(design, 0.0)``; objects with ``x_mm`` and
+    ``sagittal_profile``), passed in so that geometry does not import contact.
+    """
     msh_path, out_dir = Path(msh_path), Path(out_dir)
     stem = stem or msh_path.stem
     pts, tri, tag = read_tagged_triangles(msh_path)
@@ -119,7 +123,7 @@ def render_previews(msh_path, design: KneeDesign, out_dir, stem: str | None = No
     paths.append(_save(fig, out_dir / f"{stem}_backside.png"))
 
     fig = Figure(figsize=(9, 6.5))
-    for i, cond in enumerate(femoral_component(design, 0.0)):
+    for i, cond in enumerate(condyles):
         ax = fig.add_subplot(2, 1, i + 1)
         segs, idx = section_segments(pts, tri, cond.x_mm)
         handles = []

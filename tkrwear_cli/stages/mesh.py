@@ -51,6 +51,7 @@ def _mesh_benchmark(cfg, tmp: Path, progress) -> dict:
 def _mesh_knee(cfg, tmp: Path, progress) -> dict:
     """Insert mesh, previews, and the gait waveform preview (analytic rigid femur and tray)."""
     from tkrwear_cli.geometry.knee import build_insert
+    from tkrwear_cli.contact.rigid_parts import femoral_component
     from tkrwear_cli.geometry.previews import render_previews
     from tkrwear_cli.loading.cycle import gait_cycle, is_scaled
     from tkrwear_cli.loading.gait import plot_waveform, public_points_iso14243_3
@@ -67,7 +68,7 @@ def _mesh_knee(cfg, tmp: Path, progress) -> dict:
     summary.pop("msh_path", None)
     summary["quality_min_sicn"] = summary["quality_minSICN"]["min"]
     summary["quality_mean_sicn"] = summary["quality_minSICN"]["mean"]
-    previews = render_previews(tmp / MESH_FILE, cfg, tmp / "previews")
+    previews = render_previews(tmp / MESH_FILE, cfg, femoral_component(cfg, 0.0), tmp / "previews")
     g = cfg.gait
     wave = gait_cycle(g)  # what the solvers are driven by, scale factors included
     public = public_points_iso14243_3() if g.waveform == "iso14243_3" and not g.csv_path and not is_scaled(g) else None

@@ -17,7 +17,7 @@ from mpi4py import MPI
 from tkrwear_cli.contact.penalty import PenaltyCoulomb, tangential_slip
 from tkrwear_cli.contact.surfaces import Plane
 from tkrwear_cli.fem.mandel import strain_mandel, tangent_matrix
-from tkrwear_cli.geometry.rigid_parts import Intersection, RoundedRectWall
+from tkrwear_cli.contact.rigid_parts import Intersection, RoundedRectWall
 
 G_ACT = 1e-6  #: mm, gap below which the penalty is active (seated faces at g = 0 are active)
 

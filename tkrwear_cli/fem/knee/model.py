@@ -19,7 +19,7 @@ from tkrwear_cli.fem.knee.ml_search import ML_TOL, FreeMLSearch
 from tkrwear_cli.fem.knee.predictors import Predictors
 from tkrwear_cli.fem.quadrature_material import QuadratureMaterial
 from tkrwear_cli.fem.surface import SurfaceSampler
-from tkrwear_cli.geometry.rigid_parts import femoral_component, tray
+from tkrwear_cli.contact.rigid_parts import femoral_component, tray
 from tkrwear_cli.geometry.tags import SurfaceTag
 from tkrwear_cli.materials.registry import make_material
 

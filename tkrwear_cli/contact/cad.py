@@ -1,7 +1,7 @@
 """User CAD for the rigid parts: femoral component and tibial tray from STL or STEP.
 
 The pieces are :class:`~tkrwear_cli.contact.triangulated.TriangulatedSurface` objects and
-replace the analytic pieces of :mod:`tkrwear_cli.geometry.rigid_parts` one for one: same
+replace the analytic pieces of :mod:`tkrwear_cli.contact.rigid_parts` one for one: same
 ``gap_np(X) -> (g, n)`` protocol, ``acts_on`` and ``name`` (docs/cad.md).
 
 Frame convention (the insert frame of docs/geometry.md; the CAD must already be in it, in mm)
@@ -11,7 +11,7 @@ Frame convention (the insert frame of docs/geometry.md; the CAD must already be 
     distal points on the dwell points).  Flexion is a rotation by +flexion about +x (the
     posterior condyles come down) about the flexion axis (parallel to x through
     (0, y_a, z_a)), then the translation ``offset_mm`` -- exactly as
-    :class:`~tkrwear_cli.geometry.rigid_parts.FemoralCondyle`.  The axis is
+    :class:`~tkrwear_cli.contact.rigid_parts.FemoralCondyle`.  The axis is
     ``design.femur.flexion_axis_y_mm`` / ``_z_mm``; unset, the parametric default (the
     centre of the distal sagittal arc) is used, which is only meaningful if the CAD matches
     the design's radii, so set it for a real CAD femur.
@@ -51,6 +51,7 @@ import numpy as np
 from tkrwear_cli.config.design import KneeDesign
 from tkrwear_cli.contact.triangulated import TriangulatedSurface
 from tkrwear_cli.errors import TkrwearError
+from tkrwear_cli.geometry.rotations import rx
 from tkrwear_cli.geometry.tags import SurfaceTag
 
 TRAY_TOL_MM = 0.05  #: height / radius tolerance of the tray rules
@@ -83,10 +84,6 @@ def load_rigid_surface(path, *, field_name: str, size_mm: float = DEFAULT_STEP_S
     raise TkrwearError(f"{field_name}: {p}: expected a .stl, .step or .stp file")
 
 
-def _rot_x(deg: float) -> np.ndarray:
-    c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
 
 def femur_axis_yz(design: KneeDesign) -> tuple[float, float]:
     """Flexion axis (y, z): the design's, else the parametric default (as femoral_component)."""
@@ -100,7 +97,7 @@ def femur_axis_yz(design: KneeDesign) -> tuple[float, float]:
 
 def femur_pose(flexion_deg: float, offset_mm, axis_yz) -> tuple[np.ndarray, np.ndarray]:
     """(R, t) with X = R xi + t: rotation about the flexion axis, then the offset."""
-    R = _rot_x(float(flexion_deg))
+    R = rx(math.radians(float(flexion_deg)))
     A = np.array([0.0, float(axis_yz[0]), float(axis_yz[1])])
     return R, A - R @ A + np.asarray(offset_mm, float).reshape(3)
 

@@ -49,6 +49,7 @@ import ufl
 
 from tkrwear_cli.config.design import KneeDesign
 from tkrwear_cli.contact.surfaces import Plane, _as_ufl_vector
+from tkrwear_cli.geometry.rotations import rx
 from tkrwear_cli.geometry.tags import SurfaceTag
 
 
@@ -56,10 +57,6 @@ def _u(phi):
     """Unit vector in the y-z plane at sagittal angle phi (0 = distal, > 0 posterior)."""
     return np.array([-math.sin(phi), -math.cos(phi)])
 
-
-def _rot_x(deg: float) -> np.ndarray:
-    c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
 
 
 # ----------------------------------------------------------------------------------------
@@ -106,13 +103,13 @@ class FemoralCondyle:
     def to_world_np(self, xi: np.ndarray, translation=None) -> np.ndarray:
         t = np.asarray(self.translation if translation is None else translation, float)
         A = self._axis3()
-        return (np.asarray(xi, float) - A) @ _rot_x(self.flexion_deg).T + A + t
+        return (np.asarray(xi, float) - A) @ rx(math.radians(self.flexion_deg)).T + A + t
 
     # -- numpy --
     def gap_np(self, X: np.ndarray, translation=None):
         X = np.asarray(X, float)
         t = np.asarray(self.translation if translation is None else translation, float)
-        Rm = _rot_x(self.flexion_deg)
+        Rm = rx(math.radians(self.flexion_deg))
         A = self._axis3()
         xi = (X - A - t) @ Rm + A  # R^T (X - A - t) + A, row vectors
         r = self.coronal_radius_mm
@@ -134,7 +131,7 @@ class FemoralCondyle:
 
     # -- UFL --
     def gap_ufl(self, X):
-        Rm = _rot_x(self.flexion_deg)
+        Rm = rx(math.radians(self.flexion_deg))
         Rt = ufl.as_matrix(Rm.T.tolist())
         Rw = ufl.as_matrix(Rm.tolist())
         A = ufl.as_vector(self._axis3().tolist())
