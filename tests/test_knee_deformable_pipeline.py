@@ -20,7 +20,10 @@ def test_deformable_knee_gait_through_the_cli(tmp_path):
     stop = tk("simulate", "--run", r, "--set", "solver.max_newton_iterations=12", "--set", "solver.max_cutbacks=0",
               ok=False)
     assert stop.returncode == 2 and "did not converge" in stop.stderr and "rerun" in stop.stderr, stop.stderr
-    assert not (r / "simulate").exists() and any((r / "simulate.partial").iterdir())
+    # evidence, not debris: a failed summary without a manifest, and the converged frames to continue from
+    failed = json.loads((r / "simulate/summary.json").read_text())
+    assert failed["status"] == "failed" and "did not converge" in failed["error"], failed
+    assert not (r / "simulate/manifest.json").exists() and any((r / "simulate.partial").iterdir())
     tk("simulate", "--run", r)  # resumes with the default budget
     s = json.loads((r / "simulate/summary.json").read_text())
     assert s["resumed_from"] == {"cycle": 1, "frame": 1}, s["resumed_from"]

@@ -97,10 +97,11 @@ def test_cad_tray_mesh_and_force_control_are_refused(tmp_path):
     stl = tmp_path / "tray.stl"
     stl.write_text("solid t\nendsolid t\n")
     r = tmp_path / "tray"
-    tk("mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", r, "--set", "mesh.size_contact_mm=2.5",
-       "--set", 'material.name="rigid_j2rb"', "--set", "gait.n_frames=12", "--set", f'cad.tray_mesh="{stl}"')
-    _one_line_error(tk("simulate", "--run", r, ok=False), "cad.tray_mesh")
-    assert not (r / "simulate").exists()
+    # refused by the mesh stage already, before gmsh runs (issue 15: not accepted and left unused)
+    _one_line_error(tk("mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", r, "--set",
+                       "mesh.size_contact_mm=2.5", "--set", 'material.name="rigid_j2rb"', "--set", "gait.n_frames=12",
+                       "--set", f'cad.tray_mesh="{stl}"', ok=False), "cad.tray_mesh")
+    assert not (r / "mesh").exists()
     for mat in ("rigid_j2rb", "j2"):
         for extra, needle in (({"cad": {"tray_mesh": str(stl)}}, "cad.tray_mesh"),
                               ({"gait": {"waveform": "iso14243_1"}}, "force controlled")):

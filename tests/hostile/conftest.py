@@ -12,8 +12,15 @@ from hostile.harness import run_inprocess
 
 DESIGN = ROOT / "configs/designs/amk_dovetail.toml"
 MEASURED = ROOT / "data/knee_simulator_amk_interval_wear.csv"
-KNEE_SETS = ("--set", 'mesh.level="low"', "--set", 'material.name="rigid_j2rb"', "--set", "gait.n_frames=12",
+KNEE_SETS = ("--set", "mesh.size_contact_mm=2.5", "--set", 'material.name="rigid_j2rb"', "--set", "gait.n_frames=8",
              "--set", "wear.update_mc=0.5", "--set", "wear.total_mc=0.5")
+
+
+@pytest.fixture(autouse=True)
+def _cleanup():
+    """Replaces tests/conftest.py's per-test gc + PETSc cleanup (0.3 s a test): these cases build no PETSc
+    objects."""
+    yield
 
 
 def _ok(*args):

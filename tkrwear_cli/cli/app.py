@@ -131,7 +131,11 @@ def synth(run: Path = RUN, out: Path = typer.Option(..., "--out", help="CSV to w
     from tkrwear_cli.stages.diagnose import run_synth
 
     require_serial("synth")
-    params = {parse_override(f"p.{p}")[0][-1]: parse_override(f"p.{p}")[1] for p in (param or [])}
+    params = {}
+    for p in param or []:
+        if "=" not in p or not p.split("=", 1)[0].strip():
+            raise TkrwearError(f"--param {p!r}: expected name=value (a truth parameter of --effect)")
+        params[p.split("=", 1)[0].strip()] = parse_override(f"p.{p}")[1]
     run_synth(run, out, effect, params, seed, noise, implants, measurement)
 
 

@@ -105,6 +105,37 @@ TRUTH_FORMS: dict[str, tuple[Callable, str]] = {
 }
 
 
+#: each truth form's parameters: (required, optional); ``factors`` and ``amplitude_mm3`` are tables by surface
+TRUTH_PARAMS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "logistic_cycles": (("factor_start", "factor_end", "n_half_mc", "width_mc"), ()),
+    "step": (("at_mc", "factor_before", "factor_after"), ()),
+    "cycle_power_law": (("exponent", "n_ref_mc"), ()),
+    "surface_factor": (("factors",), ()),
+    "pressure_power_law": (("p0_mpa", "exponent"), ()),
+    "cross_shear_linear": (("slope", "cs0"), ()),
+    "fluid_uptake_sqrt": (("amplitude_mm3",), ()),
+    "creep_power": (("exponent", "amplitude_mm3"), ()),
+    "oscillation": (("amplitude", "period_mc"), ("phase",)),
+    "quadratic": (("q_per_mc2", "center_mc"), ("offset",)),
+}
+
+
+def check_truth_spec(spec: dict) -> None:
+    """Refuse a truth spec with an unknown form, a missing or unknown parameter (one line)."""
+    form = spec.get("form")
+    if form not in TRUTH_FORMS:
+        raise TkrwearError(f"synthesize: truth form '{form}'; expected one of {', '.join(TRUTH_FORMS)}")
+    required, optional = TRUTH_PARAMS[form]
+    given = [k for k in spec if k != "form"]
+    unknown = [k for k in given if k not in required + optional]
+    if unknown:
+        raise TkrwearError(f"truth '{form}': unknown parameter '{unknown[0]}'; expected {', '.join(required + optional)}")
+    missing = [k for k in required if k not in spec]
+    if missing:
+        raise TkrwearError(f"truth '{form}': parameter '{missing[0]}' missing; expected {', '.join(required)} "
+                           f"(--param name=value)")
+
+
 def synthetic_base(intervals_mc, volumes_mm3: dict, conditions: dict | None = None) -> Predictions:
     """A steady base prediction: constant volume per interval, implant ``all``.
 
@@ -191,10 +222,8 @@ def synthesize(base: Predictions, effect_spec=None, noise_sd_rel: float = 0.15, 
     factor = np.ones(len(r["pred"]))
     add = np.zeros(len(r["pred"]))
     for spec in _effect_list(effect_spec):
-        form = spec.get("form")
-        if form not in TRUTH_FORMS:
-            raise TkrwearError(f"synthesize: truth form '{form}'; expected one of {', '.join(TRUTH_FORMS)}")
-        f, a = TRUTH_FORMS[form][0](spec, r)
+        check_truth_spec(spec)
+        f, a = TRUTH_FORMS[spec["form"]][0](spec, r)
         factor = factor * f
         add = add + a
     units = np.char.add(np.char.add(r["implant"].astype(str), "|"), r["condition"].astype(str))

@@ -188,6 +188,12 @@ def run_synth(run_dir: Path, out_csv: Path, form: str | None, params: dict, seed
         raise TkrwearError(f"--effect {form!r}: expected one of {', '.join(TRUTH_FORMS)}")
     base = read_predictions(Path(run_dir) / "predict" / INTERVALS)
     spec = None if form is None else {"form": form, **params}
+    if spec is not None:
+        from tkrwear_cli.loop.synthesize import check_truth_spec
+
+        check_truth_spec(spec)
+    elif params:
+        raise TkrwearError(f"--param {next(iter(params))}: truth parameters need --effect")
     data = synthesize(base, spec, noise_sd_rel=noise, seed=seed, implants=implants, measurement=measurement)
     write_measured(data, out_csv)
     progress(f"synth: {len(data.volume_mm3)} rows -> {out_csv} (effect not declared in the file)")

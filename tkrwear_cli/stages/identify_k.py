@@ -197,6 +197,8 @@ def run_identify_k(run_dir: Path, measured_csv: Path, implant: str = "all", over
     if jobs is not None and jobs < 1:
         raise TkrwearError(f"--jobs {jobs}: expected a positive number of worker processes")
     cfg = upstream_config(run_dir, overrides or [])
+    if cfg.kind == "benchmark":
+        raise TkrwearError(f"{run_dir}: identify-k needs a knee run (a design config), not a benchmark part")
     measured = read_measured(measured_csv)
     targets = _targets(measured, implant)
     jobs = default_jobs(len(targets)) if jobs is None else jobs

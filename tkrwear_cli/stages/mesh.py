@@ -64,7 +64,7 @@ def _check_knee_inputs(cfg) -> None:
     gait_cycle(cfg.gait)
     check_solver_settings(cfg)
     if cfg.cad is not None and cfg.cad.femur_mesh:
-        from tkrwear_cli.geometry.cad import load_rigid_surface
+        from tkrwear_cli.contact.cad import load_rigid_surface
 
         load_rigid_surface(cfg.cad.femur_mesh, field_name="cad.femur_mesh", name="femur")
 
