@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 
 from tkrwear_cli.errors import TkrwearError
-from tkrwear_cli.stages.common import require_serial, run_lock
+from tkrwear_cli.stages.common import _rank, require_serial, run_lock
 
 app = typer.Typer(add_completion=False, pretty_exceptions_enable=False, no_args_is_help=True)
 
@@ -195,7 +195,12 @@ def _print_keys(rows, with_value: bool) -> None:
         typer.echo(f"{r['key']}{variant}{val}    ({meta}){'  ' + r['description'] if r['description'] else ''}")
 
 
+#: the signal that interrupted a stage (typer turns the KeyboardInterrupt into exit status 130)
+_INTERRUPTED_BY = ["Ctrl-C"]
+
+
 def _sigterm(signum, frame):
+    _INTERRUPTED_BY[0] = "SIGTERM"
     raise KeyboardInterrupt("SIGTERM")
 
 
@@ -225,19 +230,21 @@ def main() -> None:
         cmd = ctx.command_path if ctx is not None else "tkrwear"
         print(f"error: {cmd}: {' '.join(e.format_message().split()).rstrip('.')}; see `{cmd} --help`", file=sys.stderr)
         sys.exit(2)
-    except Abort as e:  # the CLI's form of Ctrl-C (and of SIGTERM, see _sigterm)
-        sig = "SIGTERM" if str(e.__cause__ or "") == "SIGTERM" else "Ctrl-C"
-        print(f"error: interrupted ({sig}); a stage that was running left its previous result or a failed "
-              f"summary (docs/reliability.md)", file=sys.stderr)
-        sys.exit(130)
+    except Abort:  # (an EOF on input)
+        print("error: aborted", file=sys.stderr)
+        sys.exit(1)
     except TkrwearError as e:
-        print(f"error: {e}", file=sys.stderr)
+        if _rank() == 0:  # under mpirun every rank meets the same refusal: one line, from rank 0
+            print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
     except OSError as e:
         where = f"{e.filename}: " if e.filename else ""
         print(f"error: {where}{e.strerror or e}; expected a readable input and a writable run directory with "
               f"free space", file=sys.stderr)
         sys.exit(2)
+    if code == 130:  # typer's form of a KeyboardInterrupt: Ctrl-C, or SIGTERM through _sigterm
+        print(f"error: interrupted ({_INTERRUPTED_BY[0]}); a stage that was running left its previous result or a "
+              f"failed summary (docs/reliability.md)", file=sys.stderr)
     if isinstance(code, int) and code:
         sys.exit(code)
 
