@@ -259,7 +259,8 @@ def run_indentation(model: IndentationModel, progress=None) -> tuple[list[StepRe
             if cut > cfg.solver.max_cutbacks:
                 return records, ConvergenceError(
                     f"step {i} ({kind}, load {goal_load:g} N, slide {goal_slide:g} mm) did not converge "
-                    f"after {cfg.solver.max_cutbacks} cut-backs; steps 0..{i - 1} are kept")
+                    f"after {cfg.solver.max_cutbacks} cut-backs; "
+                    f"{f'steps 0..{i - 1} converged (listed in the failed summary)' if i else 'no step converged'}")
             frac *= 0.5
         rec = _record(model, i, kind, load_done, d_done, slide_done, n_newton, n_force, cut,
                       time.perf_counter() - t0, step_start)
