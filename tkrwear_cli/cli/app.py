@@ -146,6 +146,43 @@ def calibrate(run: Path = RUN,
         run_calibrate(run, measured, pin_on_disk, _with_params(params, set_), law=law)
 
 
+@app.command()
+def sweep(study: Path = typer.Argument(..., help="study file (TOML, kind = \"study\"; docs/studies.md)"),
+          out: Path = typer.Option(..., "--out", help="study directory: one run directory per case, compare/"),
+          scheduler: Optional[str] = typer.Option(None, "--scheduler", help="address of a running Dask scheduler "
+                                                  "(default: an embedded LocalCluster)"),
+          workers: Optional[int] = typer.Option(None, "--workers", help="LocalCluster worker processes (default: "
+                                                "one per available core, at most one per case)"),
+          refine: int = typer.Option(0, "--refine", min=0, help="then run N more cases near the response "
+                                     "surface's optimum and refit")):
+    """Run a design study: every case an ordinary run directory OUT/<case>, scheduled on Dask.
+
+    Complete cases are skipped (a study resumes); a failing case is reported and the others go on
+    (exit status 1 then). Writes OUT/sweep.json and OUT/compare/ (compare.csv, compare.md, plots).
+    """
+    from tkrwear_cli.stages.sweep import run_sweep
+
+    s = run_sweep(study, out, scheduler=scheduler, workers=workers, refine=refine)
+    if any(c["status"] == "failed" for c in s["cases"]):
+        raise typer.Exit(1)
+
+
+@app.command()
+def compare(dirs: list[Path] = typer.Argument(..., help="run directories and/or sweep directories"),
+            out: Optional[Path] = typer.Option(None, "--out", help="output folder (default: DIR/compare for one "
+                                               "sweep directory)"),
+            reference: Optional[str] = typer.Option(None, "--reference", help="reference case (default: the first)")):
+    """One table of the cases' wear per surface, micromotion and % differences against a reference."""
+    from tkrwear_cli.stages.compare import run_compare
+    from tkrwear_cli.stages.sweep import SWEEP_FILE
+
+    if out is None:
+        if len(dirs) != 1 or not (dirs[0] / SWEEP_FILE).is_file():
+            raise TkrwearError("--out: required unless the one DIR is a sweep directory (it then gets DIR/compare)")
+        out = dirs[0] / "compare"
+    run_compare(dirs, out, reference)
+
+
 config_app = typer.Typer(no_args_is_help=True, help="the settings: every key, its value, unit, range and default")
 app.add_typer(config_app, name="config")
 

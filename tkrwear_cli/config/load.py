@@ -52,7 +52,7 @@ def read_toml(path: str | Path) -> dict:
         raise TkrwearError(f"{path}: not valid TOML ({e})") from None
 
 
-KINDS = ("benchmark", "knee")
+KINDS = ("benchmark", "knee", "study")
 
 
 def config_kind(data: dict) -> str:
@@ -74,6 +74,8 @@ def validate(data: dict, source: str):
         kind = config_kind(data)
     except TkrwearError as e:
         raise TkrwearError(f"{source}: {e}") from None
+    if kind == "study":
+        raise TkrwearError(f"{source}: a study file (kind = \"study\"); run it with `tkrwear sweep {source} --out DIR`")
     model = RunConfig if kind == "benchmark" else KneeRunConfig
     try:
         return model.model_validate(data)

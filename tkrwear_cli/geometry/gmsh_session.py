@@ -1,5 +1,6 @@
 """A context manager around the gmsh API so that gmsh is always finalized."""
 
+import threading
 from contextlib import contextmanager
 
 import gmsh
@@ -15,7 +16,8 @@ def gmsh_session(name: str = "tkrwear", verbosity: int = 0, threads: int = 1):
     verbosity : gmsh ``General.Verbosity`` (0 silent ... 5 debug).
     threads : gmsh ``General.NumThreads``; 1 keeps meshes reproducible.
     """
-    gmsh.initialize(readConfigFiles=False)
+    # Ctrl-C handling needs the main thread: a Dask worker runs its task in another one
+    gmsh.initialize(readConfigFiles=False, interruptible=threading.current_thread() is threading.main_thread())
     try:
         gmsh.option.setNumber("General.Terminal", 1 if verbosity > 0 else 0)
         gmsh.option.setNumber("General.Verbosity", verbosity)

@@ -130,62 +130,44 @@ def _print_prefixed(prefix: str):
     return out
 
 
-def _chain_worker(args) -> list[dict]:
-    """Process-pool entry: one implant's chain in a fresh serial process (see ``jobs``)."""
-    cfg, run_dir, imp, by_surface, unworn, tmp = args
+def _chain_worker(cfg, run_dir: Path, imp: str, by_surface: dict, unworn: dict, tmp: Path) -> list[dict]:
+    """Pool entry: one implant's chain in a serial worker process (see :func:`run_chains`)."""
     return _implant_chain(cfg, run_dir, imp, by_surface, unworn, tmp, _print_prefixed(f"[implant {imp}] "))
 
 
-def default_jobs(n_chains: int) -> int:
-    """Worker processes for ``n_chains`` independent chains: one per available core, at most n."""
-    import os
-
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        cores = os.cpu_count() or 1
-    return max(1, min(n_chains, cores))
-
-
 def run_chains(cfg, run_dir: Path, targets: dict, unworn: dict, tmp: Path, jobs: int, progress) -> list[dict]:
-    """Every implant's chain, serially (``jobs`` = 1) or in ``jobs`` spawned serial processes.
+    """Every implant's chain, serially (``jobs`` = 1) or on ``jobs`` Dask worker processes.
 
     The chains are independent once the unworn interval is known, so they run side by side,
     one core each (a single serial process uses 1 core; the FE gait's MPI speed-up on 2 ranks
-    is 1.3-1.5x, the chains' is close to the core count). Each worker is a fresh interpreter
-    (``spawn``) with one thread per BLAS, outside any MPI launcher; rows come back in implant
-    order, so the result does not depend on ``jobs``.
+    is 1.3-1.5x, the chains' is close to the core count). The pool is the tool's one executor
+    (:func:`tkrwear_cli.study.executor.dask_client`: a LocalCluster of serial worker processes,
+    one BLAS thread each, outside any MPI launcher); rows come back in implant order, so the
+    result does not depend on ``jobs``. Serial under mpirun and inside a Dask worker (a study's
+    case: the study already runs its cases side by side).
     """
-    import os
-
     from mpi4py import MPI
 
-    items = [(cfg, run_dir, imp, by, unworn, tmp) for imp, by in targets.items()]
-    if jobs <= 1 or len(items) <= 1 or MPI.COMM_WORLD.size > 1:
-        return [r for it in items for r in _implant_chain(*it, progress)]
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    from tkrwear_cli.study.executor import dask_client, in_dask_worker
 
-    saved = dict(os.environ)
-    for k in list(os.environ):
-        if k.startswith(("PMI_", "PMIX_", "HYDRA_", "MPIR_", "OMPI_")):
-            del os.environ[k]
-    os.environ.update(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    items = [(cfg, run_dir, imp, by, unworn, tmp) for imp, by in targets.items()]
+    if jobs <= 1 or len(items) <= 1 or MPI.COMM_WORLD.size > 1 or in_dask_worker():
+        return [r for it in items for r in _implant_chain(*it, progress)]
     progress(f"identify-k: {len(items)} implants in {jobs} worker processes")
-    try:
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-            results = list(pool.map(_chain_worker, items))
-    finally:
-        os.environ.clear()
-        os.environ.update(saved)
+    with dask_client(workers=jobs, progress=progress) as client:
+        shared = client.scatter([cfg, run_dir, unworn, tmp], broadcast=True)
+        futures = [client.submit(_chain_worker, shared[0], shared[1], imp, by, shared[2], shared[3], pure=False)
+                   for imp, by in targets.items()]
+        results = client.gather(futures)
     return [r for rows in results for r in rows]
 
 
 def run_identify_k(run_dir: Path, measured_csv: Path, implant: str = "all", overrides=None, progress=print,
                    jobs: int | None = None) -> dict:
     """Run the stage (see the module docstring); ``jobs`` worker processes for the implants
-    (default: one per available core, :func:`default_jobs`)."""
+    (default: one per available core, :func:`tkrwear_cli.study.executor.default_workers`)."""
     from tkrwear_cli.io.measured import read_measured
+    from tkrwear_cli.study.executor import default_workers
     from tkrwear_cli.stages.knee import knee_fields, unworn_from_simulate
     from tkrwear_cli.stages.plots import series_plot
 
@@ -199,7 +181,7 @@ def run_identify_k(run_dir: Path, measured_csv: Path, implant: str = "all", over
     cfg = upstream_config(run_dir, overrides or [])
     measured = read_measured(measured_csv)
     targets = _targets(measured, implant)
-    jobs = default_jobs(len(targets)) if jobs is None else jobs
+    jobs = default_workers(len(targets)) if jobs is None else jobs
     t0 = time.perf_counter()
     unworn = {}  # the first interval's fields and gait state: the same unworn insert for every implant
     cached = unworn_from_simulate(run_dir, cfg)

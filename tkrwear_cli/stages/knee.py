@@ -22,6 +22,22 @@ GAIT_STATE = "gait_state.pkl"
 GAIT_SECTIONS = ("material", "gait", "contact", "solver")
 
 
+#: settings the rigid-body fast path does not read (contact/knee_rigid.py reads material.name, gait waveform,
+#: frames, scales and load offset, contact friction and slip regularisation, femur, insert via the mesh's
+#: articular surface, tray ML width): the lock (it shapes the solid, not the articular surface), the tray
+#: finish and AP depth, the FE penalty and solver, the FE gait's ML mode and preconditioning, the backside
+#: wear mode. A study varying one of them on the fast path is refused (stages/sweep.py).
+RIGID_IGNORES = ("lock.", "tray.tray_ap_depth_mm", "contact.tray_finish", "contact.penalty_factor", "solver.",
+                 "gait.femur_ml", "gait.max_preconditioning_cycles", "gait.micromotion_tolerance",
+                 "gait.cycle_time_s", "wear.mode_mechanism_backside")
+
+
+def solver_name(cfg) -> str:
+    """The knee solver ``cfg`` selects, as the messages name it."""
+    return (f"the rigid-body fast path (material.name = {cfg.material.name!r})" if cfg.material.is_rigid
+            else f"the deformable knee gait (material.name = {cfg.material.name!r})")
+
+
 def check_solver_settings(cfg) -> None:
     """Refuse, with one line, a setting the chosen knee solver cannot honour.
 

@@ -91,7 +91,7 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
         band = _band(measured_csv, pred_table, tmp, progress) if measured_csv else None
         _write_csv(tmp / "intervals_detail.csv", rows)
         surfaces = sorted({r["surface"] for r in rows})
-        plots = _plots(run_dir, tmp, rows, records, w)
+        plots, depth_max = _plots(run_dir, tmp, rows, records, w)
         _worn_xdmf(records)
         summary = {
             "status": "complete", "law": w.law, "law_params": _law_params(cfg, k_by_surface, surfaces),
@@ -105,6 +105,7 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
             "volume_check": {s: {"depth_sum_mm3": float(sum(r.surfaces[s]["wear_volume_depth_mm3"] for r in records)),
                                  "mesh_lost_mm3": float(sum(r.surfaces[s]["wear_volume_mesh_mm3"] for r in records))}
                              for s in surfaces},
+            "cumulative_max_wear_depth_mm": depth_max,
             "plots": plots, "wall_s": time.perf_counter() - t0,
         }
         write_json(tmp / SUMMARY, summary)
@@ -266,18 +267,20 @@ def _errors_against(rows: list[dict], measured: dict) -> dict:
                 "per_interval_error_pct": e} for s, e in errors.items()}
 
 
-def _plots(run_dir: Path, tmp: Path, rows: list[dict], records, w) -> list[str]:
-    """Cumulative wear-depth maps and interval-volume plots per surface (default condition)."""
+def _plots(run_dir: Path, tmp: Path, rows: list[dict], records, w) -> tuple[list[str], dict]:
+    """Cumulative wear-depth maps and interval-volume plots per surface (default condition); also
+    the largest cumulative wear depth per surface (mm, the sum of the updates' nodal depths)."""
     from tkrwear_cli.stages.plots import series_plot, wear_depth_maps
     from tkrwear_cli.wear.evolution import SURFACE_TAGS
     from tkrwear_cli.wear.geometry_update import read_tagged_msh
 
     base = read_tagged_msh(run_dir / "mesh" / MESH_FILE)
-    plots = []
+    plots, depth_max = [], {}
     for s in sorted({r["surface"] for r in rows}):
         total = np.zeros(len(base.points))
         for rec in records:
             total[rec.surfaces[s]["node_ids"]] += rec.surfaces[s]["wear_depth_mm"]
+        depth_max[s] = float(total.max(initial=0.0))
         wear_depth_maps(base.points, base.triangles(*SURFACE_TAGS[s]), total,
                         f"{s}: wear depth after {w.total_mc} Mc ({w.law})", tmp / f"wear_depth_{s}.png")
         sel = [r for r in rows if r["surface"] == s and r["condition"] == "default"]
@@ -287,7 +290,7 @@ def _plots(run_dir: Path, tmp: Path, rows: list[dict], records, w) -> list[str]:
         series_plot(xs, {f"predicted ({w.law})": [r["predicted_mm3"] for r in sel]}, "cycles (Mc)",
                     "interval wear volume (mm^3 per 0.5 Mc)", f"{s} interval wear", tmp / f"intervals_{s}.png", markers)
         plots += [f"wear_depth_{s}.png", f"intervals_{s}.png"]
-    return plots
+    return plots, depth_max
 
 
 def _worn_xdmf(records) -> None:

@@ -1,0 +1,231 @@
+"""``tkrwear compare``: one table of several run directories or a sweep's cases; ``OUT/`` (or DIR/compare/).
+
+Writes ``compare.csv`` and ``compare.md`` (one row per case: the varied settings, wear per surface
+and interval, totals, rates, max depth, micromotion, % difference against the reference and
+whether it leaves the implant band; columns in :mod:`tkrwear_cli.study.compare`),
+``wear_by_surface.png`` (grouped bars), for numeric settings ``response.png`` and a quadratic
+response surface with its optimum (``response_surface.json``, :mod:`tkrwear_cli.study.surface`),
+and ``summary.json`` naming every case's predict manifest (sha256).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+from tkrwear_cli.errors import TkrwearError
+from tkrwear_cli.io.atomic import write_json, write_text
+from tkrwear_cli.stages.common import MANIFEST, SUMMARY, building, read_manifest, sha256
+
+
+def _case_dirs(dirs) -> list[tuple[str, Path, dict | None]]:
+    """(name, run directory, the sweep's variant settings or None) of each DIR or each case of a sweep DIR."""
+    from tkrwear_cli.stages.sweep import SWEEP_FILE, sweep_cases
+
+    out = []
+    for d in map(Path, dirs):
+        if (d / SWEEP_FILE).is_file():
+            out += [(p.name, p, s) for p, s in sweep_cases(d) if (p / "predict" / MANIFEST).is_file()]
+        elif (d / "mesh").is_dir():
+            if not (d / "predict" / MANIFEST).is_file():
+                raise TkrwearError(f"{d}: no predict stage; run `tkrwear predict --run {d}` first")
+            out.append((d.name, d, None))
+        else:
+            raise TkrwearError(f"{d}: neither a run directory nor a sweep directory ({SWEEP_FILE})")
+    names = [n for n, _, _ in out]
+    dup = next((n for n in names if names.count(n) > 1), None)
+    if dup:
+        raise TkrwearError(f"compare: two cases are named {dup!r}; compare run directories with distinct names")
+    return out
+
+
+def gather_cases(dirs) -> list[dict]:
+    """Per case: ``case``, ``dir``, ``settings`` (what varies), ``metrics``, ``predict_sha256``, ``config``."""
+    from tkrwear_cli.study.cases import flatten, varied_keys
+    from tkrwear_cli.study.compare import case_metrics
+
+    found = _case_dirs(dirs)
+    cases = []
+    for name, d, sweep_settings in found:
+        man = read_manifest(d, "predict")  # verifies the outputs and lineage
+        cfg = {k: v for k, v in man["config"].items() if k != "overrides"}
+        predict = json.loads((d / "predict" / SUMMARY).read_text())
+        sim_path = d / "simulate" / SUMMARY
+        simulate = json.loads(sim_path.read_text()) if sim_path.is_file() else None
+        cases.append({"case": name, "dir": str(d), "sweep_settings": sweep_settings, "config": cfg,
+                      "metrics": case_metrics(predict, simulate),
+                      "predict_sha256": sha256(d / "predict" / MANIFEST)})
+    all_sweep = all(c["sweep_settings"] is not None for c in cases)
+    varied = varied_keys([c["config"] for c in cases])
+    designs = {c["config"].get("name") for c in cases}
+    for c in cases:
+        flat = flatten(c["config"])
+        if all_sweep:
+            c["settings"] = ({"design": flat.get("name")} if len(designs) > 1 else {}) | dict(c["sweep_settings"])
+        else:
+            c["settings"] = ({"design": flat.get("name")} if len(designs) > 1 else {}) | {k: flat.get(k) for k in varied}
+    return cases
+
+
+def run_compare(dirs, out: Path, reference: str | None = None, progress=print) -> dict:
+    """The compare table of ``dirs`` into ``out`` (built aside, published when complete)."""
+    from tkrwear_cli.study.compare import columns, compare_rows, markdown_table
+
+    out = Path(out)
+    cases = gather_cases(dirs)
+    rows, ref = compare_rows(cases, reference)
+    cols = columns(rows)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with building(out.parent, out.name) as tmp:
+        with open(tmp / "compare.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=cols)
+            w.writeheader()
+            w.writerows(rows)
+        surf = _response_surface(cases)
+        plots = _plots(cases, rows, ref, surf, tmp)
+        write_text(tmp / "compare.md", _markdown(rows, cols, ref, cases, surf, markdown_table))
+        if surf.get("optimum"):
+            write_json(tmp / "response_surface.json", surf)
+        summary = {"reference": ref, "cases": [{"case": c["case"], "dir": c["dir"], "settings": c["settings"],
+                                                 "predict_manifest_sha256": c["predict_sha256"]} for c in cases],
+                   "rows": rows, "response_surface": surf, "plots": plots}
+        write_json(tmp / SUMMARY, summary)
+    progress(f"compare: {len(rows)} cases against {ref} -> {out / 'compare.md'}")
+    for line in _headline(rows, surf):
+        progress(line)
+    return summary
+
+
+def _response_surface(cases: list[dict]) -> dict:
+    """The quadratic fit of the total wear over the numeric settings, when every varied setting is numeric."""
+    import numpy as np
+
+    from tkrwear_cli.study.compare import numeric_keys, objective
+    from tkrwear_cli.study.surface import fit_quadratic, optimum
+
+    keys = numeric_keys(cases)
+    other = [k for c in cases for k in c["settings"] if k not in keys]
+    if not keys:
+        return {"skipped": "no numeric setting with 3 or more values"}
+    if other:
+        return {"skipped": f"the study also varies {other[0]} (not numeric with 3+ values): fit one design at a time"}
+    x = np.array([[float(c["settings"][k]) for k in keys] for c in cases])
+    y = np.array([objective(c["metrics"]) for c in cases])
+    try:
+        s = fit_quadratic(x, y, keys)
+    except TkrwearError as e:
+        return {"skipped": str(e)}
+    return {"response": "wear volume summed over the surfaces to wear.total_mc (mm^3, model)", "keys": keys,
+            "coefficients": s.beta.tolist(), "scaled_range": {k: [float(a), float(b)] for k, a, b in zip(keys, s.lo, s.hi)},
+            "optimum": optimum(s), "note": "fitted to the model, not to measured data"}
+
+
+def _headline(rows: list[dict], surf: dict) -> list[str]:
+    out = []
+    for r in rows:
+        parts = [f"{s} {r[f'{s}_total_mm3']:.3f} mm^3 ({r.get(f'{s}_diff_pct', 0.0):+.1f} %"
+                 f"{', beyond the band' if r.get(f'{s}_beyond_band') == 'yes' else ''})"
+                 for s in ("articular", "backside") if f"{s}_total_mm3" in r]
+        out.append(f"  {r['case']}: {'; '.join(parts)}")
+    o = surf.get("optimum")
+    if o:
+        sd = o["settings_sd"] or {}
+        xs = ", ".join(f"{k} = {v:.4g}" + (f" +- {sd[k]:.2g}" if k in sd else "") for k, v in o["settings"].items())
+        se = f" +- {o['predicted_se']:.3g}" if o["predicted_se"] is not None else ""
+        out.append(f"  response surface (fitted to the model, not to measured data): minimum at {xs}: "
+                   f"{o['predicted']:.4g}{se} mm^3{' (on the edge of the sampled range)' if o['on_boundary'] else ''}")
+    return out
+
+
+def _markdown(rows, cols, ref, cases, surf, table) -> str:
+    solvers = sorted({str(r.get("solver")) for r in rows})
+    lines = [f"# Compare: {len(rows)} cases, reference {ref}", "",
+             f"Solver(s): {', '.join(solvers)}. Volumes are the model's (predict, default condition), mm^3; "
+             "diff_pct = 100 (total - total_ref) / total_ref.", ""]
+    if any(str(s).startswith("rigid_") for s in solvers):
+        lines += ["The rigid-body fast path models the articular surface only: no backside, no micromotion.", ""]
+    if any(r.get(f"{s}_beyond_band") for r in rows for s in ("articular", "backside")):
+        lines += ["beyond_band: the difference lies outside the reference's 90 % band for a new insert (predict "
+                  "--measured), taken relative. Assumption: that implant-to-implant scatter applies to every design.", ""]
+    else:
+        lines += ["No implant band: predict ran without --measured (the study's `measured`), so no difference is "
+                  "judged against the implant scatter.", ""]
+    lines += [table(rows, cols), ""]
+    if surf.get("optimum"):
+        o = surf["optimum"]
+        sd = o["settings_sd"] or {}
+        lines += ["## Response surface (fitted to the model, not to measured data)", "",
+                  f"Quadratic least squares of {surf['response']} over {', '.join(surf['keys'])} "
+                  f"({o['n_cases']} cases, {o['n_terms']} terms, RMS lack of fit {o['rms_lack_of_fit']:.3g} mm^3).", ""]
+        for k, v in o["settings"].items():
+            lines.append(f"- predicted minimum at {k} = {v:.4g}" + (f" (SD {sd[k]:.2g} over 200 coefficient draws)"
+                                                                    if k in sd else " (no SD: as many cases as terms)"))
+        lines.append(f"- predicted total there: {o['predicted']:.4g} mm^3" +
+                     (f" +- {o['predicted_se']:.2g} (SE)" if o["predicted_se"] is not None else ""))
+        if o["on_boundary"]:
+            lines.append(f"- on the edge of the sampled range for {', '.join(o['on_boundary'])}: the optimum may lie "
+                         f"outside it (not extrapolated)")
+        lines.append("")
+    elif surf.get("skipped"):
+        lines += [f"Response surface: not fitted ({surf['skipped']}).", ""]
+    return "\n".join(lines)
+
+
+def _plots(cases, rows, ref, surf, tmp: Path) -> list[str]:
+    """Grouped bars of the total wear per surface (with the reference's relative band) and, for numeric
+    settings, the response against each of them (with the fitted quadratic for one setting)."""
+    import numpy as np
+
+    from tkrwear_cli.stages.plots import _plt
+
+    plt = _plt()
+    out = []
+    surfaces = [s for s in ("articular", "backside") if any(f"{s}_total_mm3" in r for r in rows)]
+    refrow = next(r for r in rows if r["case"] == ref)
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.9 * len(rows) + 2), 4.2))
+    width = 0.8 / max(1, len(surfaces))
+    x = np.arange(len(rows))
+    for i, s in enumerate(surfaces):
+        v = np.array([r.get(f"{s}_total_mm3", np.nan) for r in rows])
+        err = None
+        if f"{s}_band_lo_pct" in refrow:
+            lo, hi = refrow[f"{s}_band_lo_pct"] / 100.0, refrow[f"{s}_band_hi_pct"] / 100.0
+            err = np.vstack([-lo * v, hi * v])
+        ax.bar(x + (i - (len(surfaces) - 1) / 2) * width, v, width, yerr=err, capsize=3,
+               label=s + (" (90 % new-insert band, reference's, relative)" if err is not None else ""))
+    ax.set_xticks(x, [r["case"] for r in rows], rotation=30, ha="right", fontsize=7)
+    ax.set_ylabel(f"wear volume to {rows[0].get('total_mc')} Mc (mm^3, model)")
+    ax.set_title(f"wear per surface (reference {ref})", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(tmp / "wear_by_surface.png", dpi=120)
+    plt.close(fig)
+    out.append("wear_by_surface.png")
+    from tkrwear_cli.study.compare import numeric_keys
+
+    keys = numeric_keys(cases)
+    if keys:
+        fig, axes = plt.subplots(1, len(keys), figsize=(5.0 * len(keys), 3.8), squeeze=False)
+        for ax, k in zip(axes[0], keys):
+            xs = np.array([float(c["settings"][k]) for c in cases])
+            for s in surfaces:
+                ys = np.array([c["metrics"].get(f"{s}_total_mm3", np.nan) for c in cases])
+                o = np.argsort(xs)
+                ax.plot(xs[o], ys[o], "o-", label=s)
+            if surf.get("optimum") and len(keys) == 1:
+                from tkrwear_cli.study.surface import features
+
+                lo, hi = surf["scaled_range"][k]
+                g = np.linspace(lo, hi, 100)
+                y = features(2 * (g[:, None] - lo) / (hi - lo) - 1) @ np.array(surf["coefficients"])
+                ax.plot(g, y, "k--", lw=1, label="quadratic fit (total; model, not measured)")
+                ax.axvline(surf["optimum"]["settings"][k], color="k", lw=0.8, ls=":")
+            ax.set_xlabel(k)
+            ax.set_ylabel("wear volume (mm^3, model)")
+            ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(tmp / "response.png", dpi=120)
+        plt.close(fig)
+        out.append("response.png")
+    return out

@@ -1,0 +1,200 @@
+"""The one process pool of the tool: Dask distributed (a study's cases, identify-k's implant chains).
+
+``dask_client(scheduler, workers)`` yields a ``distributed.Client``: to an existing scheduler at
+``scheduler`` (any Dask cluster: ``dask scheduler`` + ``dask worker``, dask-jobqueue on SLURM/PBS,
+docs/studies.md), else to an embedded ``LocalCluster`` of ``workers`` worker *processes* with one
+thread each (DOLFINx/PETSc are not thread-safe; each process is its own serial MPI world, as
+checked by a MUMPS solve in a worker). ``run_tasks`` runs one task per item, reports
+done / running / failed / elapsed / ETA, and returns every task's outcome: one failing task
+does not stop the others. This module schedules; it touches no run directory.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+import traceback
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+#: environment of an MPI launcher: removed before worker processes start, so that each worker
+#: initialises MPI as a singleton instead of joining the launcher's world
+MPI_ENV_PREFIXES = ("PMI_", "PMIX_", "HYDRA_", "MPIR_", "OMPI_")
+#: one BLAS / OpenMP thread per worker process (the cores are shared by the workers)
+ONE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def available_cores() -> int:
+    """Cores this process may run on (the affinity mask on Linux, else ``os.cpu_count``)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def default_workers(n_tasks: int) -> int:
+    """Worker processes for ``n_tasks`` independent tasks: one per available core, at most ``n_tasks``."""
+    return max(1, min(int(n_tasks), available_cores()))
+
+
+def in_dask_worker() -> bool:
+    """True inside a Dask worker (a task must not start a cluster of its own there)."""
+    try:
+        from distributed import get_worker
+
+        get_worker()
+        return True
+    except (ImportError, ValueError):
+        return False
+
+
+@contextmanager
+def _worker_environment():
+    """``os.environ`` without the MPI launcher's variables and with one thread per BLAS, restored after."""
+    saved = dict(os.environ)
+    for k in list(os.environ):
+        if k.startswith(MPI_ENV_PREFIXES):
+            del os.environ[k]
+    os.environ.update(ONE_THREAD_ENV)
+    try:
+        yield
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+
+
+def dashboard_line(client, cluster=None) -> str:
+    """Where the Dask dashboard is served, or why it is not (it needs the ``bokeh`` package)."""
+    try:
+        import bokeh  # noqa: F401
+    except ImportError:
+        if cluster is not None:
+            return "dashboard: not served (the bokeh package is not installed; `pip install bokeh` serves it)"
+    try:
+        return f"dashboard: {client.dashboard_link}"
+    except Exception:  # an external scheduler without a dashboard
+        return "dashboard: not served by this scheduler"
+
+
+@contextmanager
+def dask_client(scheduler: str | None = None, workers: int | None = None, progress=print):
+    """A ``distributed.Client`` to ``scheduler`` or to a new LocalCluster of ``workers`` processes.
+
+    Parameters
+    ----------
+    scheduler : address of a running Dask scheduler (``tcp://host:8786``); None starts a LocalCluster.
+    workers : LocalCluster worker processes (default: one per available core); not used with
+        ``scheduler``.
+    progress : callable receiving the lines naming the cluster and its dashboard.
+    """
+    from distributed import Client, LocalCluster
+
+    from tkrwear_cli.errors import TkrwearError
+
+    if scheduler:
+        if workers is not None:
+            raise TkrwearError(f"--workers {workers}: the cluster at --scheduler {scheduler} has its own workers; "
+                               f"give one of --scheduler and --workers")
+        try:
+            client = Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError) as e:
+            raise TkrwearError(f"--scheduler {scheduler}: cannot connect ({e})") from None
+        try:
+            n = sum(client.nthreads().values())
+            progress(f"dask: scheduler {scheduler}, {n} worker thread(s); {dashboard_line(client)}")
+            yield client
+        finally:
+            client.close()
+        return
+    n = available_cores() if workers is None else int(workers)
+    if n < 1:
+        raise TkrwearError(f"--workers {workers}: expected a positive number of worker processes")
+    with _worker_environment():
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                               memory_limit=0, silence_logs=logging.CRITICAL)  # failures: run_tasks
+    try:
+        client = Client(cluster)
+        try:
+            progress(f"dask: LocalCluster of {n} worker process(es), 1 thread each; {dashboard_line(client, cluster)}")
+            yield client
+        finally:
+            client.close()
+    finally:
+        cluster.close()
+
+
+def progress_line(total: int, done: int, running: int, failed: int, elapsed_s: float) -> str:
+    """``done/total done, R running, F failed, elapsed m:ss, ETA m:ss``.
+
+    ETA = elapsed / finished x (total - finished), finished = done + failed (the mean rate so
+    far; assumption: the remaining tasks take as long as the finished ones); ``?`` before any finished.
+    """
+    finished = done + failed
+    eta = "?" if finished == 0 else _clock(elapsed_s / finished * (total - finished))
+    return f"{done}/{total} done, {running} running, {failed} failed, elapsed {_clock(elapsed_s)}, ETA {eta}"
+
+
+def _clock(s: float) -> str:
+    s = int(round(s))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60}:{s % 60:02d}"
+
+
+@dataclass
+class TaskOutcome:
+    """What became of one task: ``ok`` with its value, or ``failed`` with a one-line error."""
+
+    name: str
+    ok: bool
+    value: object = None
+    error: str | None = None
+
+
+def one_line(exc: BaseException) -> str:
+    """An exception as one line: the tool's own errors as their message, others with their type."""
+    from tkrwear_cli.errors import TkrwearError
+
+    msg = " ".join(str(exc).split())
+    return msg if isinstance(exc, TkrwearError) else f"{type(exc).__name__}: {msg}"
+
+
+def run_tasks(client, fn, items: list[tuple[str, tuple]], progress=print, heartbeat_s: float = 30.0,
+              on_done=None) -> list[TaskOutcome]:
+    """``fn(*args)`` for every ``(name, args)`` of ``items``, one Dask task each; outcomes in item order.
+
+    A task that raises (or whose worker dies) is a ``failed`` outcome and the others go on. A
+    progress line (:func:`progress_line`) is printed when a task finishes and every
+    ``heartbeat_s`` seconds; ``on_done(outcome)`` is called as each finishes.
+    """
+    from distributed import wait
+
+    t0 = time.perf_counter()
+    futures = {client.submit(fn, *args, pure=False, key=f"{name}-{os.getpid()}-{time.time_ns()}"): name
+               for name, args in items}
+    outcomes: dict[str, TaskOutcome] = {}
+    pending = set(futures)
+    n_threads = max(1, sum(client.nthreads().values()))
+    while pending:
+        try:
+            done, pending = wait(pending, timeout=heartbeat_s, return_when="FIRST_COMPLETED")
+        except TimeoutError:
+            done = set()
+        for f in done:
+            name = futures[f]
+            try:
+                out = TaskOutcome(name, True, f.result())
+            except Exception as e:  # the task's own exception, or KilledWorker
+                out = TaskOutcome(name, False, error=one_line(e))
+                progress(f"failed: {name}: {out.error}")
+            outcomes[name] = out
+            if on_done is not None:
+                on_done(out)
+        n_done = sum(o.ok for o in outcomes.values())
+        n_failed = len(outcomes) - n_done
+        progress(progress_line(len(items), n_done, min(len(pending), n_threads), n_failed, time.perf_counter() - t0))
+    return [outcomes[name] for name, _ in items]
+
+
+def format_traceback(exc: BaseException) -> str:
+    """The full traceback of ``exc`` (written to a case's log; the progress shows one line)."""
+    return "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
