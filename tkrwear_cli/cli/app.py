@@ -154,7 +154,8 @@ def sweep(study: Path = typer.Argument(..., help="study file (TOML, kind = \"stu
           workers: Optional[int] = typer.Option(None, "--workers", help="LocalCluster worker processes (default: "
                                                 "one per available core, at most one per case)"),
           refine: int = typer.Option(0, "--refine", min=0, help="then run N more cases near the response "
-                                     "surface's optimum and refit")):
+                                     "surface's optimum and refit"),
+          set_: Optional[list[str]] = SET):
     """Run a design study: every case an ordinary run directory OUT/<case>, scheduled on Dask.
 
     Complete cases are skipped (a study resumes); a failing case is reported and the others go on
@@ -162,7 +163,7 @@ def sweep(study: Path = typer.Argument(..., help="study file (TOML, kind = \"stu
     """
     from tkrwear_cli.stages.sweep import run_sweep
 
-    s = run_sweep(study, out, scheduler=scheduler, workers=workers, refine=refine)
+    s = run_sweep(study, out, scheduler=scheduler, workers=workers, refine=refine, overrides=set_ or [])
     if any(c["status"] == "failed" for c in s["cases"]):
         raise typer.Exit(1)
 

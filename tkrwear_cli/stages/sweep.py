@@ -135,14 +135,14 @@ def _run_stage(stage: str, case: dict, case_dir: Path, study, measured: str | No
         run_diagnose_stage(case_dir, Path(measured), None, progress=say, suggest=study.diagnose_suggest)
 
 
-def plan(study_path: Path, extra_points=None):
+def plan(study_path: Path, extra_points=None, extra_set=None):
     """The study, its cases, their configuration snapshots and the measured file (path, sha256)."""
     from tkrwear_cli.config.study import load_study
     from tkrwear_cli.stages.common import sha256
     from tkrwear_cli.study.cases import expand_cases
 
     study, root = load_study(study_path)
-    cases = expand_cases(study, root, extra_points)
+    cases = expand_cases(study, root, extra_points, extra_set)
     snaps = case_configs(study, cases, str(study_path))
     measured = None
     if study.measured:
@@ -153,12 +153,13 @@ def plan(study_path: Path, extra_points=None):
 
 
 def run_sweep(study_path: Path, out_dir: Path, scheduler: str | None = None, workers: int | None = None,
-              progress=print, refine: int = 0, client=None) -> dict:
+              progress=print, refine: int = 0, client=None, overrides: list[str] | None = None) -> dict:
     """Run every case of the study not yet complete; write ``DIR/sweep.json`` and ``DIR/compare/``.
 
     ``client``: an existing ``distributed.Client`` (tests share one); else :func:`dask_client`
     with ``scheduler`` / ``workers``. ``refine``: after the first round, run that many cases near
     the response surface's optimum (continuous keys of a ``[lhs]`` or ``[grid]`` only) and refit.
+    ``overrides``: ``--set`` items applied last to every case (not to a key the study varies).
     Returns the sweep summary (cases with status ``complete`` / ``skipped`` / ``failed``).
     """
     from contextlib import nullcontext
@@ -166,7 +167,7 @@ def run_sweep(study_path: Path, out_dir: Path, scheduler: str | None = None, wor
     from tkrwear_cli.study.executor import dask_client, default_workers
 
     study_path, out_dir = Path(study_path), Path(out_dir)
-    study, cases, snaps, measured, msha = plan(study_path)
+    study, cases, snaps, measured, msha = plan(study_path, extra_set=overrides)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     ctx = nullcontext(client) if client is not None else dask_client(
@@ -181,7 +182,7 @@ def run_sweep(study_path: Path, out_dir: Path, scheduler: str | None = None, wor
 
             pts = refine_points(study, comp.get("response_surface"), refine)
             progress(f"sweep: refining with {len(pts)} cases near the fitted optimum")
-            study, cases, snaps, measured, msha = plan(study_path, extra_points=pts)
+            study, cases, snaps, measured, msha = plan(study_path, extra_points=pts, extra_set=overrides)
             _round(study, cases, snaps, measured, msha, out_dir, cl, records, progress)
             summary = _write_sweep(study, study_path, cases, records, out_dir, t0, refine_points=pts)
             comp = _compare(out_dir, summary, study, progress)

@@ -102,18 +102,23 @@ def variant_points(study) -> list[dict]:
     return [{}]
 
 
-def expand_cases(study, root: Path, extra_points: list[dict] | None = None) -> list[Case]:
-    """Every case of ``study`` (designs x variant points, then ``extra_points`` such as refinement).
+def expand_cases(study, root: Path, extra_points: list[dict] | None = None,
+                 extra_set: list[str] | None = None) -> list[Case]:
+    """Every case of ``study`` (designs x variant points, then ``extra_points`` such as refinement);
+    ``extra_set`` (the command line's ``--set``) is applied last to every case.
 
     Raises
     ------
     TkrwearError
-        Two cases with the same name, or a reserved name.
+        Two cases with the same name, a reserved name, or an ``extra_set`` key the study varies.
     """
     root = Path(root)
     points = variant_points(study) + list(extra_points or [])
     designs = study.design or [None]
     keys = list(dict.fromkeys(k for p in points for k in p))
+    for item in extra_set or []:
+        if item.split("=", 1)[0].strip() in keys:
+            raise TkrwearError(f"--set {item!r}: study {study.name} varies that key; change its values in the study")
     short = short_keys(keys)
     cases = []
     for d in designs:
@@ -121,7 +126,7 @@ def expand_cases(study, root: Path, extra_points: list[dict] | None = None) -> l
         for p in points:
             name = case_name(d.name if d is not None else None, p, short)
             overrides = list(study.set) + (list(d.set) if d is not None else []) + \
-                [f"{k}={toml_value(v)}" for k, v in p.items()]
+                [f"{k}={toml_value(v)}" for k, v in p.items()] + list(extra_set or [])
             cases.append(Case(name, d.name if d is not None else "base", base.resolve(), tuple(overrides), dict(p)))
     names = [c.name for c in cases]
     dup = next((n for n in names if names.count(n) > 1), None)

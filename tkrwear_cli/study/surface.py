@@ -89,7 +89,7 @@ def _argmin_box(beta: np.ndarray, d: int, starts: np.ndarray) -> np.ndarray:
     from scipy.optimize import minimize
 
     def f(z):
-        return float(features(z[None, :]) @ beta)
+        return float((features(z[None, :]) @ beta)[0])
 
     best = None
     for z0 in starts:
