@@ -134,7 +134,8 @@ def _headline(rows: list[dict], surf: dict) -> list[str]:
         xs = ", ".join(f"{k} = {v:.4g}" + (f" +- {sd[k]:.2g}" if k in sd else "") for k, v in o["settings"].items())
         se = f" +- {o['predicted_se']:.3g}" if o["predicted_se"] is not None else ""
         out.append(f"  response surface (fitted to the model, not to measured data): minimum at {xs}: "
-                   f"{o['predicted']:.4g}{se} mm^3{' (on the edge of the sampled range)' if o['on_boundary'] else ''}")
+                   f"{o['predicted']:.4g}{se} mm^3, R^2 {o['r2'] if o['r2'] is None else round(o['r2'], 2)}"
+                   f"{' (on the edge of the sampled range)' if o['on_boundary'] else ''}")
     return out
 
 
@@ -157,7 +158,8 @@ def _markdown(rows, cols, ref, cases, surf, table) -> str:
         sd = o["settings_sd"] or {}
         lines += ["## Response surface (fitted to the model, not to measured data)", "",
                   f"Quadratic least squares of {surf['response']} over {', '.join(surf['keys'])} "
-                  f"({o['n_cases']} cases, {o['n_terms']} terms, RMS lack of fit {o['rms_lack_of_fit']:.3g} mm^3).", ""]
+                  f"({o['n_cases']} cases, {o['n_terms']} terms, RMS lack of fit {o['rms_lack_of_fit']:.3g} mm^3, "
+                  f"R^2 {o['r2'] if o['r2'] is None else round(o['r2'], 3)}).", ""]
         for k, v in o["settings"].items():
             lines.append(f"- predicted minimum at {k} = {v:.4g}" + (f" (SD {sd[k]:.2g} over 200 coefficient draws)"
                                                                     if k in sd else " (no SD: as many cases as terms)"))

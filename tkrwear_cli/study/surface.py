@@ -43,6 +43,7 @@ class ResponseSurface:
     cov: np.ndarray | None
     n: int
     rss: float
+    tss: float = 0.0  # total sum of squares about the mean (R^2 = 1 - rss / tss)
 
     def z(self, x) -> np.ndarray:
         x = np.atleast_2d(np.asarray(x, float))
@@ -75,7 +76,7 @@ def fit_quadratic(x, y, keys) -> ResponseSurface:
     if n < p:
         raise TkrwearError(f"response surface: {n} cases for a quadratic in {d} setting(s) with {p} terms; "
                            f"expected at least {p}")
-    surf = ResponseSurface(list(keys), lo, hi, np.zeros(p), None, n, 0.0)
+    surf = ResponseSurface(list(keys), lo, hi, np.zeros(p), None, n, 0.0, float(np.sum((y - y.mean()) ** 2)))
     X = features(surf.z(x))
     beta, *_ = np.linalg.lstsq(X, y, rcond=None)
     rss = float(np.sum((X @ beta - y) ** 2))
@@ -107,7 +108,8 @@ def optimum(surf: ResponseSurface, n_boot: int = 200, seed: int = 0) -> dict:
     dict: ``settings`` (key -> value at the minimum), ``predicted`` (y there), ``predicted_se``
     (None without a covariance), ``settings_sd`` (key -> SD over the bootstrap, None without a
     covariance), ``on_boundary`` (keys whose optimum lies on the sampled range's edge: the true
-    optimum may lie outside it), ``n_cases``, ``n_terms``, ``rms_lack_of_fit``.
+    optimum may lie outside it), ``n_cases``, ``n_terms``, ``rms_lack_of_fit``, ``r2`` (the share of
+    the cases' spread the quadratic explains).
     """
     d = len(surf.keys)
     corners = np.array(list(itertools.product([-1.0, 1.0], repeat=d))) if d <= 4 else np.empty((0, d))
@@ -127,4 +129,5 @@ def optimum(surf: ResponseSurface, n_boot: int = 200, seed: int = 0) -> dict:
             "on_boundary": [k for k, z in zip(surf.keys, z_opt) if abs(abs(z) - 1.0) < 1e-6],
             "n_cases": surf.n, "n_terms": n_terms(d),
             "rms_lack_of_fit": float(np.sqrt(surf.rss / surf.n)),
+            "r2": float(1.0 - surf.rss / surf.tss) if surf.tss > 0 else None,
             "note": "fitted to the model, not to measured data"}
