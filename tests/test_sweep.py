@@ -188,3 +188,19 @@ def test_a_study_varying_the_lock_on_the_fast_path_is_refused(tmp_path):
     assert res.returncode == 2 and len(err) == 1, res.stderr
     assert "varies lock.interference_mm" in err[0] and "rigid-body fast path (material.name = 'rigid_j2rb')" in err[0]
     assert not (tmp_path / "out").exists()
+
+
+def test_refine_points_lie_near_the_optimum_inside_the_study_range(tmp_path):
+    from tkrwear_cli.config.study import load_study
+    from tkrwear_cli.study.refine import refine_points
+
+    study, _ = load_study(study_toml(tmp_path / "r.toml", "r", '"insert.sagittal_conformity_ratio" = [1.3, 1.6, 2.0]'))
+    k = "insert.sagittal_conformity_ratio"
+    surf = {"optimum": {"settings": {k: 1.95}, "settings_sd": {k: 0.01}}}
+    pts = refine_points(study, surf, 4)
+    # box: 1.95 +- max(2 x 0.01, 10 % of 0.7) = 1.88 .. 2.02, clipped to the grid's 2.0
+    assert len(pts) == 4 and all(1.88 - 1e-9 <= p[k] <= 2.0 for p in pts)
+    from tkrwear_cli.errors import TkrwearError
+
+    with pytest.raises(TkrwearError, match="nothing to refine around"):
+        refine_points(study, {"skipped": "too few cases"}, 2)

@@ -121,6 +121,10 @@ def _response_surface(cases: list[dict]) -> dict:
             "optimum": optimum(s), "note": "fitted to the model, not to measured data"}
 
 
+#: below this R^2 the response surface is reported as a weak fit, its optimum not a recommendation
+WEAK_R2 = 0.5
+
+
 def _headline(rows: list[dict], surf: dict) -> list[str]:
     out = []
     for r in rows:
@@ -135,7 +139,8 @@ def _headline(rows: list[dict], surf: dict) -> list[str]:
         se = f" +- {o['predicted_se']:.3g}" if o["predicted_se"] is not None else ""
         out.append(f"  response surface (fitted to the model, not to measured data): minimum at {xs}: "
                    f"{o['predicted']:.4g}{se} mm^3, R^2 {o['r2'] if o['r2'] is None else round(o['r2'], 2)}"
-                   f"{' (on the edge of the sampled range)' if o['on_boundary'] else ''}")
+                   f"{' (on the edge of the sampled range)' if o['on_boundary'] else ''}"
+                   f"{'; weak fit: not a design recommendation' if (o['r2'] or 0.0) < WEAK_R2 else ''}")
     return out
 
 
@@ -165,6 +170,11 @@ def _markdown(rows, cols, ref, cases, surf, table) -> str:
                                                                     if k in sd else " (no SD: as many cases as terms)"))
         lines.append(f"- predicted total there: {o['predicted']:.4g} mm^3" +
                      (f" +- {o['predicted_se']:.2g} (SE)" if o["predicted_se"] is not None else ""))
+        if o["r2"] is not None and o["r2"] < WEAK_R2:
+            lines.append(f"- **weak fit**: the quadratic explains {100 * o['r2']:.0f} % of the cases' spread (R^2 < "
+                         f"{WEAK_R2}); the differences between the cases are not a smooth function of the setting "
+                         f"(compare them with the band and the mesh's discretisation scatter), so the optimum "
+                         f"above is not a design recommendation")
         if o["on_boundary"]:
             lines.append(f"- on the edge of the sampled range for {', '.join(o['on_boundary'])}: the optimum may lie "
                          f"outside it (not extrapolated)")

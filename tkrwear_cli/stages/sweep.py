@@ -143,6 +143,9 @@ def plan(study_path: Path, extra_points=None, extra_set=None):
 
     study, root = load_study(study_path)
     cases = expand_cases(study, root, extra_points, extra_set)
+    if study.reference and study.reference not in [c.name for c in cases]:
+        raise TkrwearError(f"{study_path}: reference = {study.reference!r}: not a case of the study (cases: "
+                           f"{', '.join(c.name for c in cases)})")
     snaps = case_configs(study, cases, str(study_path))
     measured = None
     if study.measured:
