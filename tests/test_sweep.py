@@ -94,6 +94,15 @@ def client():
         yield c
 
 
+def test_workers_are_serial_mpi_worlds_that_solve_with_mumps(client):
+    from tkrwear_cli.study.executor import check_workers
+
+    reports = check_workers(client)
+    assert len(reports) == 2 and len({r["pid"] for r in reports.values()}) == 2
+    for r in reports.values():
+        assert r["mpi_size"] == 1 and r["mumps_solution"] == pytest.approx([1 / 11, 7 / 11], abs=1e-14)
+
+
 @pytest.fixture(scope="module")
 def two(tmp_path_factory, client):
     tmp = tmp_path_factory.mktemp("sweep")
@@ -169,7 +178,7 @@ def test_a_failing_case_is_reported_and_the_other_completes(tmp_path, client):
     from tkrwear_cli.stages.sweep import run_sweep
 
     # wear.update_mc = 0.3 passes validation but predict refuses it (it must divide the 0.5 Mc interval)
-    study = study_toml(tmp_path / "f.toml", "f", "wear.update_mc = [0.5, 0.3]", common=COMMON[:-2] + ["wear.total_mc=1.0"])
+    study = study_toml(tmp_path / "f.toml", "f", "wear.update_mc = [0.5, 0.3]", common=COMMON[:-2] + ["wear.total_mc=0.5"])
     lines = []
     s = run_sweep(study, tmp_path / "out", client=client, progress=lines.append)
     ok, bad = s["cases"]

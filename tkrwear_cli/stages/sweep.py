@@ -167,7 +167,7 @@ def run_sweep(study_path: Path, out_dir: Path, scheduler: str | None = None, wor
     """
     from contextlib import nullcontext
 
-    from tkrwear_cli.study.executor import dask_client, default_workers
+    from tkrwear_cli.study.executor import check_workers, dask_client, default_workers
 
     study_path, out_dir = Path(study_path), Path(out_dir)
     study, cases, snaps, measured, msha = plan(study_path, extra_set=overrides)
@@ -177,6 +177,7 @@ def run_sweep(study_path: Path, out_dir: Path, scheduler: str | None = None, wor
         scheduler, workers if scheduler else (workers or default_workers(len(cases))), progress)
     records: dict = {}
     with ctx as cl:
+        check_workers(cl)
         _round(study, cases, snaps, measured, msha, out_dir, cl, records, progress)
         summary = _write_sweep(study, study_path, cases, records, out_dir, t0, refine_points=[])
         comp = _compare(out_dir, summary, study, progress)

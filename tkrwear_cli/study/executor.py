@@ -124,6 +124,55 @@ def dask_client(scheduler: str | None = None, workers: int | None = None, progre
         cluster.close()
 
 
+def worker_report() -> dict:
+    """Run in a worker: its tkrwear version, MPI world size and a MUMPS solve of a 2 x 2 system.
+
+    The system [[4, 1], [1, 3]] x = [1, 2] has the exact solution x = [1/11, 7/11]: a worker that
+    returns it has PETSc and MUMPS initialised in its own serial MPI world.
+    """
+    import dolfinx_solver  # noqa: F401  (must precede dolfinx / petsc4py)
+    from mpi4py import MPI
+    from petsc4py import PETSc
+
+    from tkrwear_cli import __version__
+
+    A = PETSc.Mat().createAIJ([2, 2], nnz=2, comm=PETSc.COMM_SELF)
+    A.setValues([0, 1], [0, 1], [[4.0, 1.0], [1.0, 3.0]])
+    A.assemble()
+    x, b = A.createVecs()
+    b.setArray([1.0, 2.0])
+    ksp = PETSc.KSP().create(PETSc.COMM_SELF)
+    ksp.setOperators(A)
+    ksp.setType("preonly")
+    ksp.getPC().setType("lu")
+    ksp.getPC().setFactorSolverType("mumps")
+    ksp.solve(b, x)
+    out = {"tkrwear": __version__, "mpi_size": MPI.COMM_WORLD.size, "pid": os.getpid(),
+           "mumps_solution": [float(v) for v in x.getArray()]}
+    for o in (ksp, A, x, b):
+        o.destroy()
+    return out
+
+
+def check_workers(client) -> dict:
+    """Refuse a cluster whose workers run another tkrwear version, sit in an MPI world of more than one
+    rank, or cannot solve with MUMPS (:func:`worker_report` on every worker); returns the reports."""
+    from tkrwear_cli import __version__
+    from tkrwear_cli.errors import TkrwearError
+
+    reports = client.run(worker_report)
+    for addr, r in reports.items():
+        if r["tkrwear"] != __version__:
+            raise TkrwearError(f"dask worker {addr}: tkrwear {r['tkrwear']}, expected {__version__} (install the same "
+                               f"version on the cluster)")
+        if r["mpi_size"] != 1:
+            raise TkrwearError(f"dask worker {addr}: in an MPI world of {r['mpi_size']} ranks; expected 1 (start the "
+                               f"workers outside mpirun)")
+        if any(abs(a - e) > 1e-12 for a, e in zip(r["mumps_solution"], (1 / 11, 7 / 11))):
+            raise TkrwearError(f"dask worker {addr}: MUMPS solve gave {r['mumps_solution']}; expected [1/11, 7/11]")
+    return reports
+
+
 def progress_line(total: int, done: int, running: int, failed: int, elapsed_s: float) -> str:
     """``done/total done, R running, F failed, elapsed m:ss, ETA m:ss``.
 
