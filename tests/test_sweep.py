@@ -158,6 +158,14 @@ def test_compare_differences_recomputed_from_the_case_summaries(two):
     rows2 = list(csv.DictReader(open(tmp / "cmp/compare.csv")))
     assert float(rows2[0]["articular_diff_pct"]) == pytest.approx(100 * (totals[0] - totals[1]) / totals[1], rel=1e-9)
     assert (tmp / "cmp/wear_by_surface.png").is_file() and "compare: 2 cases" in res.stdout
+    # plain run directories: the varied settings are the config keys that differ between them
+    from tkrwear_cli.stages.compare import run_compare
+
+    dirs = [tmp / "out" / c["name"] for c in s["cases"]]
+    plain = run_compare(dirs, tmp / "cmp_plain", progress=quiet)
+    assert [c["settings"] for c in plain["cases"]] == [{"insert.sagittal_conformity_ratio": 1.3},
+                                                       {"insert.sagittal_conformity_ratio": 1.6}]
+    assert [r["articular_total_mm3"] for r in plain["rows"]] == pytest.approx(totals, rel=1e-12)
 
 
 def test_an_interrupted_study_resumes_only_the_missing_case(two, client):

@@ -173,11 +173,16 @@ def run_sweep(study_path: Path, out_dir: Path, scheduler: str | None = None, wor
     study, cases, snaps, measured, msha = plan(study_path, extra_set=overrides)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    ctx = nullcontext(client) if client is not None else dask_client(
-        scheduler, workers if scheduler else (workers or default_workers(len(cases))), progress)
+    n_todo = sum(not stage_is_current(out_dir / c.name, study.stages[-1], snap, study, msha)
+                 for c, snap in zip(cases, snaps))
+    if client is not None or (n_todo == 0 and refine == 0):  # nothing to run: no cluster to start
+        ctx = nullcontext(client)
+    else:
+        ctx = dask_client(scheduler, workers if scheduler else (workers or default_workers(n_todo)), progress)
     records: dict = {}
     with ctx as cl:
-        check_workers(cl)
+        if cl is not None:
+            check_workers(cl)
         _round(study, cases, snaps, measured, msha, out_dir, cl, records, progress)
         summary = _write_sweep(study, study_path, cases, records, out_dir, t0, refine_points=[])
         comp = _compare(out_dir, summary, study, progress)
