@@ -216,7 +216,7 @@ def _round(study, cases, snaps, measured, msha, out_dir, client, records, progre
             records[c.name] = {"status": "skipped", "ran": [], "wall_s": 0.0, "error": None}
         else:
             todo.append((c.name, (c.as_dict(), snap, study, measured, msha, str(out_dir))))
-    n_skip = sum(1 for c in cases if records.get(c.name, {}).get("status") == "skipped")
+    n_skip = sum(1 for c in cases if records.get(c.name, {}).get("status") in ("skipped", "complete"))
     progress(f"sweep: study {study.name}: {len(cases)} cases, {n_skip} complete already, {len(todo)} to run "
              f"(stages {', '.join(study.stages)})")
     if not todo:
