@@ -172,7 +172,9 @@ def sweep(study: Path = typer.Argument(..., help="study file (TOML, kind = \"stu
 def compare(dirs: list[Path] = typer.Argument(..., help="run directories and/or sweep directories"),
             out: Optional[Path] = typer.Option(None, "--out", help="output folder (default: DIR/compare for one "
                                                "sweep directory)"),
-            reference: Optional[str] = typer.Option(None, "--reference", help="reference case (default: the first)")):
+            reference: Optional[str] = typer.Option(None, "--reference", help="reference case (default: the first)"),
+            response: str = typer.Option("total_wear_mm3", "--response", help="the column the response surface "
+                                         "fits and minimises (default: the wear volume summed over the surfaces)")):
     """One table of the cases' wear per surface, micromotion and % differences against a reference."""
     from tkrwear_cli.stages.compare import run_compare
     from tkrwear_cli.stages.sweep import SWEEP_FILE
@@ -181,7 +183,7 @@ def compare(dirs: list[Path] = typer.Argument(..., help="run directories and/or 
         if len(dirs) != 1 or not (dirs[0] / SWEEP_FILE).is_file():
             raise TkrwearError("--out: required unless the one DIR is a sweep directory (it then gets DIR/compare)")
         out = dirs[0] / "compare"
-    run_compare(dirs, out, reference)
+    run_compare(dirs, out, reference, response=response)
 
 
 config_app = typer.Typer(no_args_is_help=True, help="the settings: every key, its value, unit, range and default")

@@ -89,6 +89,8 @@ class StudyConfig(Section):
     measured: str | None = Field(None, description="measured interval wear CSV (docs/data.md): predict's band, "
                                  "identify-k, diagnose")
     reference: str | None = Field(None, description="reference case of the compare table (default: the first)")
+    response: str = Field("total_wear_mm3", description="the compare column the response surface fits and "
+                          "minimises (total_wear_mm3: the volume summed over the surfaces)")
     identify_implant: str = Field("mean", description="identify-k --implant (N, mean or all)")
     diagnose_suggest: Literal["simulate", "measurement", "none"] = "measurement"
     design: list[DesignVariant] = Field(default_factory=list)

@@ -68,8 +68,9 @@ def gather_cases(dirs) -> list[dict]:
     return cases
 
 
-def run_compare(dirs, out: Path, reference: str | None = None, progress=print) -> dict:
-    """The compare table of ``dirs`` into ``out`` (built aside, published when complete)."""
+def run_compare(dirs, out: Path, reference: str | None = None, progress=print, response: str | None = None) -> dict:
+    """The compare table of ``dirs`` into ``out`` (built aside, published when complete); ``response``:
+    the column the response surface fits (default the wear volume summed over the surfaces)."""
     from tkrwear_cli.study.compare import columns, compare_rows, markdown_table
 
     out = Path(out)
@@ -82,7 +83,7 @@ def run_compare(dirs, out: Path, reference: str | None = None, progress=print) -
             w = csv.DictWriter(f, fieldnames=cols)
             w.writeheader()
             w.writerows(rows)
-        surf = _response_surface(cases)
+        surf = _response_surface(cases, response)
         plots = _plots(cases, rows, ref, surf, tmp)
         write_text(tmp / "compare.md", _markdown(rows, cols, ref, cases, surf, markdown_table))
         if surf.get("optimum"):
@@ -97,11 +98,11 @@ def run_compare(dirs, out: Path, reference: str | None = None, progress=print) -
     return summary
 
 
-def _response_surface(cases: list[dict]) -> dict:
-    """The quadratic fit of the total wear over the numeric settings, when every varied setting is numeric."""
+def _response_surface(cases: list[dict], response: str | None = None) -> dict:
+    """The quadratic fit of ``response`` over the numeric settings, when every varied setting is numeric."""
     import numpy as np
 
-    from tkrwear_cli.study.compare import numeric_keys, objective
+    from tkrwear_cli.study.compare import TOTAL_WEAR, numeric_keys, objective
     from tkrwear_cli.study.surface import fit_quadratic, optimum
 
     keys = numeric_keys(cases)
@@ -111,12 +112,16 @@ def _response_surface(cases: list[dict]) -> dict:
     if other:
         return {"skipped": f"the study also varies {other[0]} (not numeric with 3+ values): fit one design at a time"}
     x = np.array([[float(c["settings"][k]) for k in keys] for c in cases])
-    y = np.array([objective(c["metrics"]) for c in cases])
+    response = response or TOTAL_WEAR
+    y = np.array([objective(c["metrics"], response) for c in cases])
     try:
         s = fit_quadratic(x, y, keys)
     except TkrwearError as e:
         return {"skipped": str(e)}
-    return {"response": "wear volume summed over the surfaces to wear.total_mc (mm^3, model)", "keys": keys,
+    what = "wear volume summed over the surfaces to wear.total_mc (mm^3, model)" if response == TOTAL_WEAR else response
+    unit = next((u for suf, u in (("_mm3", "mm^3"), ("_mm", "mm"), ("_um", "um"), ("_deg", "deg"), ("_pct", "%"))
+                 if response.endswith(suf)), "")
+    return {"response": what, "column": response, "unit": unit, "keys": keys,
             "coefficients": s.beta.tolist(), "scaled_range": {k: [float(a), float(b)] for k, a, b in zip(keys, s.lo, s.hi)},
             "optimum": optimum(s), "note": "fitted to the model, not to measured data"}
 
@@ -138,7 +143,7 @@ def _headline(rows: list[dict], surf: dict) -> list[str]:
         xs = ", ".join(f"{k} = {v:.4g}" + (f" +- {sd[k]:.2g}" if k in sd else "") for k, v in o["settings"].items())
         se = f" +- {o['predicted_se']:.3g}" if o["predicted_se"] is not None else ""
         out.append(f"  response surface (fitted to the model, not to measured data): minimum at {xs}: "
-                   f"{o['predicted']:.4g}{se} mm^3, R^2 {o['r2'] if o['r2'] is None else round(o['r2'], 2)}"
+                   f"{o['predicted']:.4g}{se} {surf['unit']} ({surf['column']}), R^2 {o['r2'] if o['r2'] is None else round(o['r2'], 2)}"
                    f"{' (on the edge of the sampled range)' if o['on_boundary'] else ''}"
                    f"{'; weak fit: not a design recommendation' if (o['r2'] or 0.0) < WEAK_R2 else ''}")
     return out
@@ -163,12 +168,12 @@ def _markdown(rows, cols, ref, cases, surf, table) -> str:
         sd = o["settings_sd"] or {}
         lines += ["## Response surface (fitted to the model, not to measured data)", "",
                   f"Quadratic least squares of {surf['response']} over {', '.join(surf['keys'])} "
-                  f"({o['n_cases']} cases, {o['n_terms']} terms, RMS lack of fit {o['rms_lack_of_fit']:.3g} mm^3, "
+                  f"({o['n_cases']} cases, {o['n_terms']} terms, RMS lack of fit {o['rms_lack_of_fit']:.3g} {surf['unit']}, "
                   f"R^2 {o['r2'] if o['r2'] is None else round(o['r2'], 3)}).", ""]
         for k, v in o["settings"].items():
             lines.append(f"- predicted minimum at {k} = {v:.4g}" + (f" (SD {sd[k]:.2g} over 200 coefficient draws)"
                                                                     if k in sd else " (no SD: as many cases as terms)"))
-        lines.append(f"- predicted total there: {o['predicted']:.4g} mm^3" +
+        lines.append(f"- predicted {surf['column']} there: {o['predicted']:.4g} {surf['unit']}" +
                      (f" +- {o['predicted_se']:.2g} (SE)" if o["predicted_se"] is not None else ""))
         if o["r2"] is not None and o["r2"] < WEAK_R2:
             lines.append(f"- **weak fit**: the quadratic explains {100 * o['r2']:.0f} % of the cases' spread (R^2 < "
@@ -214,27 +219,32 @@ def _plots(cases, rows, ref, surf, tmp: Path) -> list[str]:
     fig.savefig(tmp / "wear_by_surface.png", dpi=120)
     plt.close(fig)
     out.append("wear_by_surface.png")
-    from tkrwear_cli.study.compare import numeric_keys
+    from tkrwear_cli.study.compare import TOTAL_WEAR, numeric_keys
 
     keys = numeric_keys(cases)
     if keys:
         fig, axes = plt.subplots(1, len(keys), figsize=(5.0 * len(keys), 3.8), squeeze=False)
         for ax, k in zip(axes[0], keys):
             xs = np.array([float(c["settings"][k]) for c in cases])
-            for s in surfaces:
-                ys = np.array([c["metrics"].get(f"{s}_total_mm3", np.nan) for c in cases])
-                o = np.argsort(xs)
-                ax.plot(xs[o], ys[o], "o-", label=s)
+            o = np.argsort(xs)
+            column = surf.get("column", TOTAL_WEAR)
+            if column == TOTAL_WEAR:
+                for s in surfaces:
+                    ys = np.array([c["metrics"].get(f"{s}_total_mm3", np.nan) for c in cases])
+                    ax.plot(xs[o], ys[o], "o-", label=s)
+            else:
+                ys = np.array([c["metrics"].get(column, np.nan) for c in cases])
+                ax.plot(xs[o], ys[o], "o-", label=column)
             if surf.get("optimum") and len(keys) == 1:
                 from tkrwear_cli.study.surface import features
 
                 lo, hi = surf["scaled_range"][k]
                 g = np.linspace(lo, hi, 100)
                 y = features(2 * (g[:, None] - lo) / (hi - lo) - 1) @ np.array(surf["coefficients"])
-                ax.plot(g, y, "k--", lw=1, label="quadratic fit (total; model, not measured)")
+                ax.plot(g, y, "k--", lw=1, label="quadratic fit (fitted to the model, not to measured data)")
                 ax.axvline(surf["optimum"]["settings"][k], color="k", lw=0.8, ls=":")
             ax.set_xlabel(k)
-            ax.set_ylabel("wear volume (mm^3, model)")
+            ax.set_ylabel("wear volume (mm^3, model)" if column == TOTAL_WEAR else f"{column} (model)")
             ax.legend(fontsize=7)
         fig.tight_layout()
         fig.savefig(tmp / "response.png", dpi=120)

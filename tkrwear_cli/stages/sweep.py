@@ -240,7 +240,7 @@ def _compare(out_dir: Path, summary: dict, study, progress) -> dict:
 
     if "predict" not in study.stages or not any(c["status"] != "failed" for c in summary["cases"]):
         return {}
-    return run_compare([out_dir], out_dir / "compare", study.reference, progress)
+    return run_compare([out_dir], out_dir / "compare", study.reference, progress, response=study.response)
 
 
 def sweep_cases(sweep_dir: Path) -> list[tuple[Path, dict]]:

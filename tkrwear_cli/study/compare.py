@@ -119,6 +119,24 @@ def numeric_keys(cases: list[dict]) -> list[str]:
     return out
 
 
-def objective(metrics: dict) -> float:
-    """The response fitted by the surface: wear volume summed over the surfaces to total_mc (mm^3)."""
-    return float(sum(metrics[f"{s}_total_mm3"] for s in SURFACES if f"{s}_total_mm3" in metrics))
+#: the default response of the surface: wear volume summed over the surfaces to total_mc (mm^3)
+TOTAL_WEAR = "total_wear_mm3"
+
+
+def objective(metrics: dict, response: str = TOTAL_WEAR) -> float:
+    """The response fitted by the surface: :data:`TOTAL_WEAR` or any numeric compare column
+    (``articular_max_depth_mm``, ``backside_cum_max_um``, ...), minimised.
+
+    Raises
+    ------
+    TkrwearError
+        A column the case does not have.
+    """
+    from tkrwear_cli.errors import TkrwearError
+
+    if response == TOTAL_WEAR:
+        return float(sum(metrics[f"{s}_total_mm3"] for s in SURFACES if f"{s}_total_mm3" in metrics))
+    if not isinstance(metrics.get(response), (int, float)):
+        raise TkrwearError(f"response {response!r}: not a numeric column of every case (e.g. {TOTAL_WEAR}, "
+                           f"articular_total_mm3, articular_max_depth_mm)")
+    return float(metrics[response])
