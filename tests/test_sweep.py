@@ -158,6 +158,7 @@ def test_compare_differences_recomputed_from_the_case_summaries(two):
     rows2 = list(csv.DictReader(open(tmp / "cmp/compare.csv")))
     assert float(rows2[0]["articular_diff_pct"]) == pytest.approx(100 * (totals[0] - totals[1]) / totals[1], rel=1e-9)
     assert (tmp / "cmp/wear_by_surface.png").is_file() and "compare: 2 cases" in res.stdout
+    assert (tmp / "cmp/wear_depth_articular_maps.png").is_file()  # both cases on one colour scale
     # plain run directories: the varied settings are the config keys that differ between them
     from tkrwear_cli.stages.compare import run_compare
 

@@ -219,6 +219,7 @@ def _plots(cases, rows, ref, surf, tmp: Path) -> list[str]:
     fig.savefig(tmp / "wear_by_surface.png", dpi=120)
     plt.close(fig)
     out.append("wear_by_surface.png")
+    out += _maps(cases, tmp)
     from tkrwear_cli.study.compare import TOTAL_WEAR, numeric_keys
 
     keys = numeric_keys(cases)
@@ -250,4 +251,37 @@ def _plots(cases, rows, ref, surf, tmp: Path) -> list[str]:
         fig.savefig(tmp / "response.png", dpi=120)
         plt.close(fig)
         out.append("response.png")
+    return out
+
+
+#: at most this many cases per map figure (the first ones of the table)
+MAX_MAPS = 12
+
+
+def _maps(cases, tmp: Path) -> list[str]:
+    """Cumulative wear-depth maps per surface (predict's ``wear_depth_<surface>.npz``) and the cumulative
+    backside micromotion maps (simulate's ``fields_backside.npz``) of the cases, side by side on one scale."""
+    import numpy as np
+
+    from tkrwear_cli.stages.plots import maps_on_one_scale
+
+    sel = cases[:MAX_MAPS]
+    out = []
+    for s in ("articular", "backside"):
+        files = [Path(c["dir"]) / "predict" / f"wear_depth_{s}.npz" for c in sel]
+        if files and all(f.is_file() for f in files):
+            panels = []
+            for c, f in zip(sel, files):
+                with np.load(f) as z:
+                    panels.append((c["case"], z["points_mm"], z["triangles"], z["depth_mm"]))
+            maps_on_one_scale(panels, f"{s} wear depth (um, model)", "magma", tmp / f"wear_depth_{s}_maps.png", 1000.0)
+            out.append(f"wear_depth_{s}_maps.png")
+    files = [Path(c["dir"]) / "simulate" / "fields_backside.npz" for c in sel]
+    if files and all(f.is_file() for f in files):
+        panels = []
+        for c, f in zip(sel, files):
+            with np.load(f) as z:
+                panels.append((c["case"], z["points_mm"], z["triangles"], z["cumulative_micromotion_um"]))
+        maps_on_one_scale(panels, "cumulative backside micromotion (um)", "viridis", tmp / "backside_micromotion_maps.png")
+        out.append("backside_micromotion_maps.png")
     return out

@@ -113,3 +113,27 @@ def series_plot(x, series: dict, xlabel: str, ylabel: str, title: str, path: Pat
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def maps_on_one_scale(panels: list[tuple], label: str, cmap: str, path: Path, scale: float = 1.0) -> None:
+    """Surface maps side by side on one colour scale (0 .. the largest value of all panels).
+
+    ``panels``: ``(title, points, triangles, values)``; values are multiplied by ``scale``.
+    """
+    plt = _plt()
+    vmax = max(float(np.max(v, initial=0.0)) for *_, v in panels) * scale or 1.0
+    cols = min(4, len(panels))
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.3 * rows), squeeze=False)
+    tpc = None
+    for ax, (title, pts, tri, v) in zip(axes.flat, panels):
+        tpc = ax.tripcolor(pts[:, 0], pts[:, 1], tri, np.asarray(v) * scale, shading="gouraud", cmap=cmap,
+                           vmin=0.0, vmax=vmax)
+        ax.set_aspect("equal")
+        ax.set_title(title, fontsize=8)
+        ax.tick_params(labelsize=6)
+    for ax in list(axes.flat)[len(panels):]:
+        ax.axis("off")
+    fig.colorbar(tpc, ax=axes.ravel().tolist(), label=label, shrink=0.8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -281,6 +281,8 @@ def _plots(run_dir: Path, tmp: Path, rows: list[dict], records, w) -> tuple[list
         for rec in records:
             total[rec.surfaces[s]["node_ids"]] += rec.surfaces[s]["wear_depth_mm"]
         depth_max[s] = float(total.max(initial=0.0))
+        np.savez_compressed(tmp / f"wear_depth_{s}.npz", points_mm=base.points, triangles=base.triangles(*SURFACE_TAGS[s]),
+                            depth_mm=total)  # for `tkrwear compare`'s maps on one colour scale
         wear_depth_maps(base.points, base.triangles(*SURFACE_TAGS[s]), total,
                         f"{s}: wear depth after {w.total_mc} Mc ({w.law})", tmp / f"wear_depth_{s}.png")
         sel = [r for r in rows if r["surface"] == s and r["condition"] == "default"]
