@@ -395,3 +395,16 @@ def test_ufl_gap_equals_numpy_gap():
         else:  # constant normal (plane)
             n_ufl = np.broadcast_to([float(c) for c in n], n_np.shape)
         assert np.allclose(n_ufl, n_np, atol=1e-9), p.name
+
+
+def test_an_insert_without_articular_faces_is_refused_before_meshing(tmp_path):
+    """At sagittal conformity 1.2 the builder's faces cannot be tagged articular (found by the
+    conformity study, issue 17): refused with one line instead of a mesh simulate cannot use."""
+    from conftest import amk_config
+    from tkrwear_cli.geometry.knee import build_insert
+
+    cfg = amk_config(insert={"sagittal_conformity_ratio": 1.2}, mesh={"level": "low"})
+    with pytest.raises(TkrwearError, match=r"insert.sagittal_conformity_ratio = 1.2: the built insert has no "
+                                           r"ARTICULAR_MEDIAL / ARTICULAR_LATERAL face"):
+        build_insert(cfg, tmp_path / "insert.msh")
+    assert not (tmp_path / "insert.msh").exists()

@@ -240,6 +240,12 @@ def _mesh_tag_write(gmsh, design: KneeDesign, vols, msh_path, t0: float) -> dict
     m = gmsh.model
     occ_volume = float(sum(m.occ.getMass(3, v[1]) for v in vols))
     groups = classify_faces(gmsh, design, vols)
+    missing = [t.name for t in (SurfaceTag.ARTICULAR_MEDIAL, SurfaceTag.ARTICULAR_LATERAL) if not groups[t]]
+    if missing:  # seen at insert.sagittal_conformity_ratio <= 1.2 (a study found it): refuse before meshing
+        what = "cad.insert_step" if design.cad is not None and design.cad.insert_step else \
+            f"insert.sagittal_conformity_ratio = {design.insert.sagittal_conformity_ratio}"
+        raise TkrwearError(f"{what}: the built insert has no {' / '.join(missing)} face by the rules of "
+                           f"docs/geometry.md (this geometry cannot be tagged; change the insert design)")
     for tag in SurfaceTag:
         if groups[tag]:
             m.addPhysicalGroup(2, groups[tag], tag=int(tag), name=tag.name)
