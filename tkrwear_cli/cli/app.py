@@ -175,6 +175,7 @@ def sweep(study: Path = typer.Argument(..., help="study file (TOML, kind = \"stu
     """
     from tkrwear_cli.stages.sweep import run_sweep
 
+    require_serial("sweep")
     s = run_sweep(study, out, scheduler=scheduler, workers=workers, refine=refine, overrides=set_ or [])
     if any(c["status"] == "failed" for c in s["cases"]):
         raise typer.Exit(1)
@@ -191,6 +192,7 @@ def compare(dirs: list[Path] = typer.Argument(..., help="run directories and/or 
     from tkrwear_cli.stages.compare import run_compare
     from tkrwear_cli.stages.sweep import SWEEP_FILE
 
+    require_serial("compare")
     if out is None:
         if len(dirs) != 1 or not (dirs[0] / SWEEP_FILE).is_file():
             raise TkrwearError("--out: required unless the one DIR is a sweep directory (it then gets DIR/compare)")

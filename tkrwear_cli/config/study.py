@@ -143,10 +143,9 @@ def load_study(path: str | Path) -> tuple[StudyConfig, Path]:
     path = Path(path)
     if not path.is_file():
         raise TkrwearError(f"{path}: study file not found")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise TkrwearError(f"{path}: not valid TOML ({e})") from None
+    from tkrwear_cli.config.load import read_toml
+
+    data = read_toml(path)  # (a binary or unreadable file: one line)
     if data.get("kind") != "study":
         raise TkrwearError(f"{path}: field 'kind' is {data.get('kind')!r}; expected \"study\" (a study file)")
     if isinstance(data.get("grid"), dict):  # [grid] holds key = [values]; dotted keys quoted or not

@@ -85,8 +85,8 @@ def stage_tmp(run_dir: Path, stage: str) -> Path:
         tmp.mkdir(parents=True)
     except OSError as e:
         shutil.rmtree(tmp, ignore_errors=True)
-        raise TkrwearError(f"--run {run_dir}: cannot write the {stage} stage there ({e.strerror}); expected a "
-                           f"writable run directory") from None
+        raise TkrwearError(f"{run_dir}: cannot write {stage}/ there ({e.strerror}); expected a writable "
+                           f"folder") from None
     return tmp
 
 

@@ -39,6 +39,9 @@ def case_configs(study, cases, source: str) -> list[dict]:
         cfg = validate(apply_overrides(read_toml(c.base), list(c.overrides)), f"{source}: case {c.name}")
         if cfg.kind != "knee":
             raise TkrwearError(f"{source}: base {c.base}: a study runs knee designs, not benchmark parts")
+        from tkrwear_cli.geometry.size_estimate import check_mesh_size
+
+        check_mesh_size(cfg, f"{source}: case {c.name}")  # every case's size guard before any case starts
         cfgs.append(cfg)
         snaps.append(config_to_dict(cfg))
     varied = varied_keys(snaps)
