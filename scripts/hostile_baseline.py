@@ -5,7 +5,7 @@
 A case is a defect when it exits other than 2, prints a traceback or more than one stderr line, or
 leaves ``*.tmp`` debris; the error line's wording is not judged (other trees word it differently). The
 three size-guard cases are not run on a tree without the guard (gmsh would take many GB). On main
-before issue 15's guards (d8d162e): 48 of 188 cases were defects.
+without issue 15's fixes (0e4c07b): 50 of 194 cases were defects.
 """
 from pathlib import Path
 import json

@@ -257,9 +257,17 @@ def main() -> None:
     import signal
 
     try:
-        signal.signal(signal.SIGTERM, _sigterm)
+        previous = signal.signal(signal.SIGTERM, _sigterm)
     except ValueError:  # not the main thread (an embedding caller)
-        pass
+        previous = None
+    try:
+        _main()
+    finally:
+        if previous is not None:  # (an in-process caller, such as the tests, keeps its own handler)
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main() -> None:
     from typer.exceptions import Abort, TyperException
 
     try:
