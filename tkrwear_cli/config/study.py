@@ -10,7 +10,6 @@ See docs/studies.md.
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Literal
 
