@@ -290,13 +290,21 @@ def _plots(run_dir: Path, tmp: Path, rows: list[dict], records, w) -> list[str]:
     return plots
 
 
-def _worn_xdmf(records) -> None:
-    """Each worn insert's tetrahedra also as XDMF (ParaView, meshio)."""
-    import meshio
+def _worn_xdmf(records) -> list[str]:
+    """Each worn insert's tetrahedra as XDMF + HDF5 with the depths and the driving cycle's fields
+    as point data (``io.fieldfiles.worn_point_data``; ParaView, ``meshio.read``)."""
+    from tkrwear_cli.io.fieldfiles import worn_point_data, write_grid
 
-    for rec in records:
+    if not records:
+        return []
+    m = read_mesh(records[0].worn_msh)
+    data = worn_point_data(records, len(m.points))
+    out = []
+    for rec, pd in zip(records, data):
         m = read_mesh(rec.worn_msh)
-        meshio.write(rec.worn_msh.with_suffix(".xdmf"), meshio.Mesh(m.points, [c for c in m.cells if c.type == "tetra"]))
+        tets = np.concatenate([c.data for c in m.cells if c.type == "tetra"])
+        out += [p.name for p in write_grid(rec.worn_msh.with_suffix(".xdmf"), m.points, {"tetra": tets}, pd)]
+    return out
 
 
 def _print_table(rows, progress):

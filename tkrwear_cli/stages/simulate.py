@@ -24,7 +24,7 @@ from tkrwear_cli.stages.common import (
 )
 from tkrwear_cli.stages.runconfig import CONFIG_FILE, MESH_FILE, effective_config
 
-FIELD_ARRAYS = ("pressure_mpa", "slip_mm", "shear_traction_mpa", "displacement_mm", "gap_mm")
+FIELD_ARRAYS = ("pressure_mpa", "slip_mm", "shear_traction_mpa", "displacement_mm", "gap_mm")  #: npz arrays per step
 
 
 def run_simulate(run_dir: Path, overrides: list[str] | None = None, progress=print) -> dict:
@@ -147,11 +147,13 @@ def _run_rigid(cfg: RunConfig, say):
     return steps, None, None, meta
 
 
-def _write_fields(folder: Path, surface: str, fields: dict, cfg: RunConfig, meta: dict) -> None:
-    """``fields_<surface>.npz`` (for the wear stages) and ``fields_<surface>.xdmf`` (ParaView)."""
-    import meshio
+def _write_fields(folder: Path, surface: str, fields: dict, cfg: RunConfig, meta: dict, times=None) -> list[str]:
+    """``fields_<surface>.npz`` (wear stages), ``.xdmf`` time series and ``_cycle.xdmf`` (docs/fields.md).
 
-    from tkrwear_cli.io.atomic import atomic_path
+    ``times``: the time value of each step in the time series, the percent of the gait cycle for a
+    knee; default the step number 1..F (benchmark parts).
+    """
+    from tkrwear_cli.io.fieldfiles import write_surface_fields
 
     info = {"surface": surface, "units": {"points_mm": "mm", "pressure_mpa": "MPa", "slip_mm": "mm",
                                           "shear_traction_mpa": "MPa", "nodal_area_mm2": "mm^2"},
@@ -161,17 +163,9 @@ def _write_fields(folder: Path, surface: str, fields: dict, cfg: RunConfig, meta
         info.update({"material": cfg.material.name, "symmetry": cfg.geometry.symmetry})
     else:
         info.update({"material": meta.get("material"), "symmetry": "full"})
-    with atomic_path(folder / f"fields_{surface}.npz") as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, meta=json.dumps(info), **fields)
-    with meshio.xdmf.TimeSeriesWriter(folder / f"fields_{surface}.xdmf", data_format="XML") as w:
-        w.write_points_cells(fields["points_mm"], [("triangle", fields["triangles"])])
-        n = len(fields["nodal_area_mm2"])
-        w.write_data(0.0, point_data={k: np.asarray(v) for k, v in fields.items()
-                                      if k not in ("node_ids",) and np.ndim(v) == 1 and len(v) == n})
-        n_steps = len(fields["pressure_mpa"])
-        for s in range(n_steps):
-            w.write_data(float(s + 1), point_data={k: fields[k][s] for k in FIELD_ARRAYS if k in fields})
+    if times is None:
+        times = np.arange(1, len(fields["pressure_mpa"]) + 1, dtype=float)
+    return write_surface_fields(folder, surface, fields, info, times)
 
 
 def _run_knee_stage(run_dir: Path, man: dict, cfg, overrides: list[str], progress) -> dict:
@@ -218,8 +212,9 @@ def _knee_stage_rank0(run_dir, man, cfg, overrides, progress, ck, ranks: int) ->
         if meta.get("resumed_from"):
             progress(f"simulate: resumed from the checkpoint at cycle {meta['resumed_from']['cycle']} frame "
                      f"{meta['resumed_from']['frame']}")
+        percent = np.array([fr["percent"] for fr in frames], dtype=float)
         for surface, f in fields.items():
-            _write_fields(tmp, surface, {k: v for k, v in f.items() if not isinstance(v, str)}, None, meta)
+            _write_fields(tmp, surface, {k: v for k, v in f.items() if not isinstance(v, str)}, None, meta, percent)
         summary = {"status": "complete", "material": cfg.material.name, "contact_model": meta.get("contact_model"),
                    "mpi_ranks": ranks,
                    "design": cfg.name, "lock": cfg.lock.kind, "tray_finish": cfg.contact.tray_finish,

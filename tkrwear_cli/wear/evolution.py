@@ -175,8 +175,13 @@ def evolve(msh_path: Path, simulate: Callable[[Path], dict], make_law: Callable[
     One ``UpdateRecord`` per update, with per surface: ``wear_volume_depth_mm3`` (sum of
     nodal depth x nodal area), ``wear_volume_mesh_mm3`` (mesh volume lost by the wear
     displacement alone), ``creep_volume_mm3``, ``max_wear_depth_mm``, ``max_creep_mm``,
-    ``mean_pressure_mpa``, ``mean_cross_shear``, ``sliding_distance_mm`` and what the law's
-    ``for_interval`` noted.
+    ``mean_pressure_mpa``, ``mean_cross_shear``, ``sliding_distance_mm``, what the law's
+    ``for_interval`` noted, and the per-node arrays (indexed like ``node_ids``, the surface's nodes
+    in the mesh) ``wear_depth_mm``, ``creep_depth_mm`` (mm, this update), ``node_max_pressure_mpa``
+    (max over the frames of the cycle simulated at the start of the update, MPa),
+    ``node_sliding_in_contact_mm`` (in-plane slip summed over that cycle's frames in contact, mm) and
+    ``node_area_mm2`` (the nodal areas the volumes are summed with, on the surface simulated at the
+    start of the update).
     """
     if not intervals:
         raise TkrwearError("evolve: no geometry update intervals")
@@ -215,7 +220,12 @@ def evolve(msh_path: Path, simulate: Callable[[Path], dict], make_law: Callable[
             c = _creep_depth(points, ids, surface, frames, t0_mc, t1_mc, cycles_per_minute) if creep else np.zeros(len(ids))
             depth_creep[ids] += c
             rec.surfaces[surface] = {**_surface_row(d, c, frames), **notes,
-                                     "node_ids": ids, "wear_depth_mm": d, "creep_depth_mm": c}
+                                     "node_ids": ids, "wear_depth_mm": d, "creep_depth_mm": c,
+                                     # the cycle that drove this update, per node (worn-insert files, docs/fields.md)
+                                     "node_max_pressure_mpa": frames.pressure_mpa.max(axis=0),
+                                     "node_sliding_in_contact_mm":
+                                         (frames.slip_length_mm * (frames.pressure_mpa > 0)).sum(axis=0),
+                                     "node_area_mm2": frames.nodal_area_mm2}
         try:
             lost = volume_lost_mm3(points, ins.moved(points, depth_wear, normals), ins.tets)
             new_points = ins.moved(points, depth_wear + depth_creep, normals)
