@@ -49,6 +49,17 @@ class GaitSection(Section):
     axial_force_scale: float = Field(1.0, gt=0, le=3, description="test condition: axial force x factor")
     ie_rotation_scale: float = Field(1.0, ge=0, le=5, description="test condition: IE rotation x factor")
     ap_displacement_scale: float = Field(1.0, ge=0, le=5, description="test condition: AP displacement x factor")
+    stress_frames_percent: list[float] | None = Field(
+        None, description="frames (percent of the cycle, nearest frame) at which the deformable gait writes the "
+        "insert's stress fields (simulate/insert_stress*.xdmf); None: the load peaks at 13 and 45 %; [] writes none; "
+        "the rigid-body fast path has no stress and refuses a list")
+
+    @model_validator(mode="after")
+    def _stress_frames_in_cycle(self):
+        for v in self.stress_frames_percent or []:
+            if not 0.0 <= v <= 100.0:
+                raise ValueError(f"stress_frames_percent: {v} is not a percent of the cycle in [0, 100]")
+        return self
 
 
 class KneeContactSection(Section):

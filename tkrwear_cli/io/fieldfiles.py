@@ -254,3 +254,46 @@ def worn_point_data(records, n_points: int) -> list[dict]:
                   "total_depth_mm": cum_w + cum_c})
         out.append(d)
     return out
+
+
+def write_insert_stress(folder: Path, stress: dict, surface_fields: dict) -> tuple[list[str], dict]:
+    """The insert's stress fields at the chosen gait frames: ``insert_stress.xdmf`` (+ ``.h5``), a time
+    series whose time is the percent of the cycle, and one single grid ``insert_stress_<pct>pct.xdmf``
+    (+ ``.h5``) per frame. Returns the file names and the summary figures.
+
+    Parameters
+    ----------
+    stress : ``KneeGaitResult.insert_stress``: ``points_mm``, ``tets``, ``node_ids`` and ``frames``
+        ``{frame index: (percent, {von_mises_mpa, stress_mpa, equivalent_plastic_strain | None,
+        displacement_mm})}`` (``tkrwear_cli.fem.knee.stress``).
+    surface_fields : the cycle's surface fields (docs/fields.md) by surface: their ``pressure_mpa`` at
+        the frame becomes the point field ``contact_pressure_mpa`` (0 off the contact surfaces).
+
+    Cell data: ``von_mises_mpa``, ``stress_mpa`` (3x3, row-major), ``equivalent_plastic_strain`` (J2
+    only). Point data: ``contact_pressure_mpa``, ``displacement_mm``.
+    """
+    folder = Path(folder)
+    pts, tets, ids = stress["points_mm"], stress["tets"], np.asarray(stress["node_ids"])
+    times, pdata, cdata, rows, names = [], [], [], [], []
+    for i, (pct, st) in sorted(stress["frames"].items()):
+        p = np.zeros(len(pts))
+        for f in surface_fields.values():
+            p[np.searchsorted(ids, np.asarray(f["node_ids"]))] = np.asarray(f["pressure_mpa"])[i]
+        cd = {"von_mises_mpa": st["von_mises_mpa"], "stress_mpa": st["stress_mpa"]}
+        if st.get("equivalent_plastic_strain") is not None:
+            cd["equivalent_plastic_strain"] = st["equivalent_plastic_strain"]
+        pd = {"contact_pressure_mpa": p, "displacement_mm": st["displacement_mm"]}
+        name = f"insert_stress_{pct:.1f}pct.xdmf"
+        names += [q.name for q in write_grid(folder / name, pts, {"tetra": tets}, pd, cd)]
+        times.append(pct)
+        pdata.append(pd)
+        cdata.append(cd)
+        eps = st.get("equivalent_plastic_strain")
+        rows.append({"frame": i + 1, "percent": float(pct), "file": name,
+                     "max_von_mises_mpa": float(np.max(st["von_mises_mpa"])),
+                     "max_equivalent_plastic_strain": None if eps is None else float(np.max(eps)),
+                     "max_contact_pressure_mpa": float(p.max())})
+    if times:
+        names = [q.name for q in write_time_series(folder / "insert_stress.xdmf", pts, {"tetra": tets}, times,
+                                                   pdata, cdata)] + names
+    return names, {"frames": rows}

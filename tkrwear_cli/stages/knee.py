@@ -29,7 +29,8 @@ def check_solver_settings(cfg) -> None:
       plane and lock faces, the rigid-body fast path has no tray);
     * ``cad.femur_mesh``: honoured by the rigid-body fast path only (the deformable gait's femur is
       the analytic condyle pair);
-    * a force-controlled ``gait.waveform``: both solvers drive the femur by displacement.
+    * a force-controlled ``gait.waveform``: both solvers drive the femur by displacement;
+    * ``gait.stress_frames_percent`` (a list): the rigid-body fast path has no insert stress.
     """
     from tkrwear_cli.loading.cycle import require_displacement_control
 
@@ -41,6 +42,10 @@ def check_solver_settings(cfg) -> None:
     if cad is not None and cad.femur_mesh and not cfg.material.is_rigid:
         raise TkrwearError(f"cad.femur_mesh = {cad.femur_mesh!r}: the deformable knee gait uses the analytic condyles; "
                            f"only the rigid-body fast path (material.name = 'rigid_*') honours a CAD femur")
+    if cfg.material.is_rigid and cfg.gait.stress_frames_percent:
+        raise TkrwearError(f"gait.stress_frames_percent = {cfg.gait.stress_frames_percent}: the rigid-body fast path "
+                           f"has no deformable insert and writes no stress fields; remove the key or use a deformable "
+                           f"material (material.name = 'j2')")
     require_displacement_control(cfg.gait, solver)
 
 
@@ -121,6 +126,7 @@ def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict
     }
     fields = {s: dict(f) for s, f in res.fields.items()}
     fields["backside"]["cumulative_micromotion_um"] = cum
+    meta["insert_stress"] = res.insert_stress  # arrays: the simulate stage writes and pops them
     return fields, rows, {**meta, "wall_s": time.perf_counter() - t0}
 
 

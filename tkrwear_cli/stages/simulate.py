@@ -212,6 +212,7 @@ def _knee_stage_rank0(run_dir, man, cfg, overrides, progress, ck, ranks: int) ->
         if meta.get("resumed_from"):
             progress(f"simulate: resumed from the checkpoint at cycle {meta['resumed_from']['cycle']} frame "
                      f"{meta['resumed_from']['frame']}")
+        stress = meta.pop("insert_stress", None)
         percent = np.array([fr["percent"] for fr in frames], dtype=float)
         for surface, f in fields.items():
             _write_fields(tmp, surface, {k: v for k, v in f.items() if not isinstance(v, str)}, None, meta, percent)
@@ -222,6 +223,8 @@ def _knee_stage_rank0(run_dir, man, cfg, overrides, progress, ck, ranks: int) ->
                    **{k: v for k, v in meta.items() if k not in ("contact_model",)},
                    "wall_s": time.perf_counter() - t0, "frames": frames}
         from tkrwear_cli.stages.knee import write_gait_state
+
+        summary["insert_stress"] = _insert_stress(tmp, cfg, stress, fields)
         from tkrwear_cli.stages.plots import knee_simulate_plots
 
         write_gait_state(tmp, chain, ranks)
@@ -234,6 +237,21 @@ def _knee_stage_rank0(run_dir, man, cfg, overrides, progress, ck, ranks: int) ->
         shutil.rmtree(ck.dir, ignore_errors=True)
     progress(f"simulate: {len(frames)} frames in {summary['wall_s']:.1f} s -> {run_dir / 'simulate'}")
     return summary
+
+
+def _insert_stress(tmp: Path, cfg, stress, fields) -> dict:
+    """Write the insert's stress fields (deformable gait) and return the summary's ``insert_stress``."""
+    from tkrwear_cli.io.fieldfiles import write_insert_stress
+
+    if cfg.material.is_rigid:
+        return {"frames": [], "note": "rigid-body fast path: no deformable insert, no stress fields"}
+    if not stress:
+        return {"frames": [], "note": "gait.stress_frames_percent = []: no stress fields requested"}
+    files, out = write_insert_stress(tmp, stress, fields)
+    plastic = ("equivalent_plastic_strain: accumulated J2 plastic strain p (cell mean)" if cfg.material.name == "j2"
+               else f"equivalent_plastic_strain: absent ({cfg.material.name} has no plasticity)")
+    return {**out, "files": files, "requested_percent": cfg.gait.stress_frames_percent or [13.0, 45.0],
+            "note": "von Mises of the cell-mean stress (MPa); " + plastic}
 
 
 #: config fields a rerun may change and still continue from a checkpoint

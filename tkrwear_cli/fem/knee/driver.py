@@ -14,6 +14,7 @@ from tkrwear_cli.fem.knee.checkpoint import GaitCheckpoint
 from tkrwear_cli.fem.knee.kinematics import CHANNELS, Kinematics, gait_frames
 from tkrwear_cli.fem.knee.model import KneeGaitModel
 from tkrwear_cli.fem.knee.records import CycleSummary, FrameRecord, KneeGaitResult, _field_arrays
+from tkrwear_cli.fem.knee.stress import StressSnapshots, frame_indices
 from tkrwear_cli.loading.cycle import gait_cycle
 
 
@@ -36,6 +37,8 @@ class CycleState:
     #: (backside, periphery) displacement at the start of the cycle: the micromotion reference
     u_ref: tuple | None = None
     timing0: dict = field(default_factory=dict)  #: the solver's timers at the start of the cycle (this process), s
+    #: insert stress fields of the cycle's chosen frames (``stress.StressSnapshots.take``), by frame index; rank 0
+    stress: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """The checkpoint's form: a dict with the field names as keys (the values are not copied)."""
@@ -143,6 +146,10 @@ def _gait_cycles(model: KneeGaitModel, *, cfg: KneeRunConfig, frames: list, resu
                                    "cycle": cyc,
                                    "cycle_state": None if cycle_state is None else cycle_state.to_dict()})
 
+    wanted = cfg.gait.stress_frames_percent
+    stress_at = frame_indices([p for p, _ in frames], [13.0, 45.0] if wanted is None else wanted) \
+        if wanted is None or wanted else []
+    snaps = StressSnapshots(model) if stress_at else None
     save(start_cycle, cs)
     for cyc in range(start_cycle, max_cycles):
         if cs is None:
@@ -169,7 +176,8 @@ def _gait_cycles(model: KneeGaitModel, *, cfg: KneeRunConfig, frames: list, resu
                 model.kin = kin
                 par_keep = model.par
                 model.par = [float(c.value) for c in model.c_par]
-                out = (model.forces(), model.frame_fields(kin_start, par_start, ua0, ub0))
+                out = (model.forces(), model.frame_fields(kin_start, par_start, ua0, ub0),
+                       snaps.take(model) if i in stress_at else None)
                 model.kin, model.par = kin_keep, par_keep
                 return out
 
@@ -182,7 +190,9 @@ def _gait_cycles(model: KneeGaitModel, *, cfg: KneeRunConfig, frames: list, resu
                     f"{kin.flexion_deg:.2f} deg) did not converge after {cfg.solver.max_cutbacks} cut-backs "
                     f"({br.reason}); frames before it are kept")
                 return result
-            (fm, fl, ftray, g3), ff = meas
+            (fm, fl, ftray, g3), ff, stress = meas
+            if stress is not None:
+                cs.stress[i] = stress
             stats = comm.bcast(ff["_stats"] if ff else None, root=0)
             fz = fm + fl
             g1, g2 = br.g_residuals[:2]
@@ -232,6 +242,9 @@ def _gait_cycles(model: KneeGaitModel, *, cfg: KneeRunConfig, frames: list, resu
         if comm.rank == 0:
             result.fields = _field_arrays(model, per_frame, loads)
             result.cumulative_micromotion_mm = cum
+            if snaps is not None:
+                result.insert_stress = {"points_mm": snaps.points_mm, "tets": snaps.tets, "node_ids": snaps.node_ids,
+                                        "frames": {i: (frames[i][0], st) for i, st in sorted(cs.stress.items())}}
         prev_peak, prev_states, cs = peak, states, None
         if cycles is None and change is not None and change < cfg.gait.micromotion_tolerance:
             result.preconditioning_converged = True

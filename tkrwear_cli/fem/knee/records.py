@@ -87,6 +87,9 @@ class KneeGaitResult:
     #: the committed state after the last cycle, the last cycle's frame states and peak: pass it as
     #: ``warm_start`` to continue on a mesh of the same topology (a worn insert)
     final_state: dict | None = None
+    #: rank 0, last cycle: ``points_mm``, ``tets`` (indices into them), ``node_ids`` (``.msh`` node of each
+    #: point) and ``frames`` {frame index: (percent, ``StressSnapshots.take`` dict)}; None without chosen frames
+    insert_stress: dict | None = None
 
     @property
     def converged(self) -> bool:
