@@ -284,3 +284,62 @@ def test_written_pressure_is_the_solved_law(mesh):
     on = f["pressure_mpa"][-1] > 0
     shift = model.k_n * 1e-6 * float(np.sum(f["nodal_area_mm2"][on]))
     assert shift > 1e-6 * written
+
+
+def _p1_strain(points, tets, u):
+    """Small strain of each P1 tetrahedron from its four nodal displacements (independent of the solver)."""
+    X, U = points[tets], u[tets]  # (m, 4, 3)
+    dX, dU = X[:, 1:] - X[:, :1], U[:, 1:] - U[:, :1]  # rows: edges
+    grad = np.linalg.solve(dX, dU).transpose(0, 2, 1)  # du_i/dx_j
+    return 0.5 * (grad + grad.transpose(0, 2, 1))
+
+
+def _von_mises_principal(s33):
+    e = np.linalg.eigvalsh(s33)
+    return np.sqrt(0.5 * ((e[:, 0] - e[:, 1]) ** 2 + (e[:, 1] - e[:, 2]) ** 2 + (e[:, 2] - e[:, 0]) ** 2))
+
+
+def test_insert_stress_is_hookes_law_of_the_written_displacement(run_cocr):
+    """Linear elastic run, default frames (nearest to 13 and 45 %: the last of FRAMES, 6 %): each cell's
+    stress equals lambda tr(eps) I + 2 mu eps of the P1 strain recomputed here from the gathered nodal
+    displacement (checks the cell and node maps of the gather), von Mises equals the principal-stress
+    formula, and the displacement at the articular nodes equals the surface field's."""
+    from tkrwear_cli.materials.registry import make_material
+
+    st = run_cocr.insert_stress
+    assert sorted(st["frames"]) == [len(FRAMES) - 1]
+    pct, f = st["frames"][len(FRAMES) - 1]
+    assert pct == FRAMES[-1][0] and f["equivalent_plastic_strain"] is None  # elastic: no plastic strain
+    pts, tets, u = st["points_mm"], st["tets"], f["displacement_mm"]
+    m = make_material("linear_elastic")
+    lam, mu = m.E_mpa * m.nu / ((1 + m.nu) * (1 - 2 * m.nu)), m.E_mpa / (2 * (1 + m.nu))
+    eps = _p1_strain(pts, tets, u)
+    sig = lam * np.trace(eps, axis1=1, axis2=2)[:, None, None] * np.eye(3) + 2 * mu * eps
+    got = f["stress_mpa"].reshape(-1, 3, 3)
+    assert np.abs(got - sig).max() <= 1e-8 * np.abs(sig).max()
+    assert np.allclose(f["von_mises_mpa"], _von_mises_principal(got), rtol=1e-9, atol=1e-9)
+    a = run_cocr.fields["articular"]
+    idx = np.searchsorted(st["node_ids"], a["node_ids"])
+    assert np.array_equal(st["node_ids"][idx], a["node_ids"])
+    assert np.allclose(u[idx], a["displacement_mm"][-1], atol=1e-12)
+    assert f["von_mises_mpa"].max() > 0.1
+
+
+def test_insert_plastic_strain_at_chosen_frames_is_the_j2_state(mesh):
+    """J2 at gait.stress_frames_percent = [2, 4]: those frames only; the cell plastic strain's max is the
+    frame record's max_plastic_strain, and no cell lies outside the yield surface (q <= sigma_y(p))."""
+    from tkrwear_cli.materials.registry import make_material
+
+    cfg = amk_config(mesh={"size_contact_mm": 2.5}, material={"name": "j2"},
+                     gait={"stress_frames_percent": [2.0, 4.0]})
+    res = run_knee_gait(cfg, mesh, frames=FRAMES, cycles=1)
+    assert res.error is None, res.error
+    st = res.insert_stress
+    assert sorted(st["frames"]) == [1, 3]
+    j2 = make_material("j2")
+    for i, (pct, f) in st["frames"].items():
+        assert pct == FRAMES[i][0]
+        p = f["equivalent_plastic_strain"]
+        assert p.min() >= 0 and p.max() == pytest.approx(res.records[i].max_plastic_strain, rel=1e-12)
+        assert np.all(f["von_mises_mpa"] <= j2.hardening.yield_stress(p) * (1 + 1e-9))
+    assert max(f["equivalent_plastic_strain"].max() for _, f in st["frames"].values()) > 0  # it yields
