@@ -31,6 +31,9 @@ MEASUREMENTS = ("gravimetric", "dimensional")
 REQUIRED_COLUMNS = ("surface", "implant", "interval_start_mc", "interval_end_mc", "volume_mm3")
 OPTIONAL_COLUMNS = {"condition": "default", "measurement": "gravimetric"}
 _INTERVAL_TOL_MC = 1e-9
+#: UHMWPE density (mg/mm^3) that turns the shipped gravimetric data into volumes (the header of
+#: data/knee_simulator_amk_interval_wear.csv; docs/data.md); the stages' mg/Mc rates use it too
+PE_DENSITY_MG_PER_MM3 = 0.936
 
 
 class IntervalRows:

@@ -24,7 +24,8 @@ from tkrwear_cli.io.meshfiles import read_mesh
 from tkrwear_cli.stages.common import SUMMARY, building, input_records, read_manifest, sha256, write_manifest
 from tkrwear_cli.stages.runconfig import CONFIG_FILE, MESH_FILE
 from tkrwear_cli.stages.runconfig import upstream_config, with_overrides
-from tkrwear_cli.wear.evolution import interval_rows
+from tkrwear_cli.io.measured import PE_DENSITY_MG_PER_MM3
+from tkrwear_cli.wear.evolution import interval_rows, wear_rates
 from tkrwear_cli.wear.factory import law_factory
 
 INTERVAL_MC = 0.5
@@ -87,12 +88,13 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
         _write_csv(tmp / "updates.csv", upd_rows)
         pred_table = _prediction_table(rows, cfg, progress)
         errors = _errors_against(rows, _measured_means(measured_csv))
+        totals = wear_rates(rows, PE_DENSITY_MG_PER_MM3)
         write_predictions(pred_table, tmp / "intervals.csv")
         band = _band(measured_csv, pred_table, tmp, progress) if measured_csv else None
         _write_csv(tmp / "intervals_detail.csv", rows)
         surfaces = sorted({r["surface"] for r in rows})
         plots = _plots(run_dir, tmp, rows, records, w)
-        _worn_xdmf(records)
+        worn_files = {c: _worn_xdmf(r) for c, r in all_records.items()}
         summary = {
             "status": "complete", "law": w.law, "law_params": _law_params(cfg, k_by_surface, surfaces),
             "contact_model": meta.get("contact_model"), "material": cfg.material.name,
@@ -100,12 +102,15 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
             "approximate_loading": bool(meta.get("approximate_loading", True)),
             "update_mc": w.update_mc, "total_mc": w.total_mc, "creep": w.creep, "effects": sorted(w.effects),
             "conditions": {c: list(cfg.conditions.get(c, [])) for c in conditions},
-            "intervals": rows, "errors": errors, "prediction_band": band,
+            "intervals": rows, "totals": totals, "density_mg_per_mm3": PE_DENSITY_MG_PER_MM3,
+            "density_source": "UHMWPE, the density the shipped gravimetric data were converted with "
+                              "(data/knee_simulator_amk_interval_wear.csv header); an assumption for other data",
+            "errors": errors, "prediction_band": band,
             "measured_target": str(measured_csv) if measured_csv else None,
             "volume_check": {s: {"depth_sum_mm3": float(sum(r.surfaces[s]["wear_volume_depth_mm3"] for r in records)),
                                  "mesh_lost_mm3": float(sum(r.surfaces[s]["wear_volume_mesh_mm3"] for r in records))}
                              for s in surfaces},
-            "plots": plots, "wall_s": time.perf_counter() - t0,
+            "plots": plots, "worn_files": worn_files, "wall_s": time.perf_counter() - t0,
         }
         write_json(tmp / SUMMARY, summary)
         inputs = input_records(run_dir, man, [MESH_FILE, CONFIG_FILE]) + input_records(run_dir, sim_man, ["summary.json"])
@@ -114,7 +119,7 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
         write_manifest(tmp, "predict", inputs, {**config_to_dict(cfg), "overrides": list(overrides or [])}, run_dir,
                        final_dir=run_dir / "predict")
     shutil.rmtree(run_dir / PARTIAL, ignore_errors=True)
-    _print_table(rows, progress)
+    _print_table(rows, totals, progress)
     progress(f"predict: {time.perf_counter() - t0:.0f} s -> {run_dir / 'predict'} (plots: {', '.join(plots)})")
     return summary
 
@@ -307,10 +312,23 @@ def _worn_xdmf(records) -> list[str]:
     return out
 
 
-def _print_table(rows, progress):
-    progress("\nsurface    interval (Mc)  predicted mm^3  measured mm^3 (mean +- SD)  error %")
-    for r in rows:
-        meas = f"{r['volume_mm3']:8.3f} +- {r['volume_sd_mm3']:.3f}" if "volume_mm3" in r else "        -        "
+def _print_table(rows, totals, progress):
+    """Per interval: predicted volume (4 significant digits, for small backside values), its rate in mm^3/Mc
+    and mg/Mc, the measured mean +- SD and the error; then the total of each surface and condition."""
+    progress(f"\nsurface/condition  interval (Mc)  predicted mm^3    mm^3/Mc      mg/Mc  "
+             f"measured mm^3 (mean +- SD)  error %   (mg: x {PE_DENSITY_MG_PER_MM3} mg/mm^3)")
+    key = None
+    for r in rows + [None]:
+        if key is not None and (r is None or (r["surface"], r["condition"]) != key):
+            t = totals[key[0]][key[1]]
+            progress(f"{key[0][:4]}/{key[1][:9]:9s}    total {t['from_mc']:.1f}-{t['to_mc']:.1f}  {t['total_mm3']:12.4g}  "
+                     f"{t['rate_mm3_per_mc']:9.4g}  {t['rate_mg_per_mc']:9.4g}"
+                     + (f"  {t['measured_total_mm3']:8.4g} (sum of the means)" if t["measured_total_mm3"] else ""))
+        if r is None:
+            break
+        key = (r["surface"], r["condition"])
+        meas = f"{r['volume_mm3']:8.4g} +- {r['volume_sd_mm3']:<7.3g}" if "volume_mm3" in r else f"{'-':^19s}"
         err = f"{r['error_pct']:+7.1f}" if "error_pct" in r else "      -"
-        progress(f"{r['surface'][:4]}/{r['condition'][:9]:9s} {r['interval_start_mc']:.1f}-{r['interval_end_mc']:.1f}      "
-                 f"{r['predicted_mm3']:10.3f}      {meas}          {err}")
+        progress(f"{r['surface'][:4]}/{r['condition'][:9]:9s}    {r['interval_start_mc']:.1f}-{r['interval_end_mc']:.1f}"
+                 f"        {r['predicted_mm3']:12.4g}  {r['rate_mm3_per_mc']:9.4g}  {r['rate_mg_per_mc']:9.4g}  "
+                 f"{meas}        {err}")

@@ -298,3 +298,31 @@ def interval_rows(records: list, interval_mc: float) -> list[dict]:
                 "mean_cross_shear": float(np.mean([x["mean_cross_shear"] for x in r])),
                 "sliding_distance_mm": float(np.mean([x["sliding_distance_mm"] for x in r]))})
     return rows
+
+
+def wear_rates(rows: list[dict], density_mg_per_mm3: float) -> dict:
+    """Rates of interval rows (``interval_rows`` form, after any effects) and the total per (surface, condition).
+
+    Each row gains ``rate_mm3_per_mc = predicted_mm3 / (interval_end_mc - interval_start_mc)`` and
+    ``rate_mg_per_mc = rate_mm3_per_mc x density``. Returns ``{surface: {condition: {from_mc, to_mc,
+    total_mm3 (sum of the intervals), rate_mm3_per_mc = total / (to - from), rate_mg_per_mc,
+    measured_total_mm3 (sum of the rows' measured ``volume_mm3``, None unless every row has one)}}}``.
+    """
+    totals: dict = {}
+    for r in rows:
+        r["rate_mm3_per_mc"] = r["predicted_mm3"] / (r["interval_end_mc"] - r["interval_start_mc"])
+        r["rate_mg_per_mc"] = r["rate_mm3_per_mc"] * density_mg_per_mm3
+        t = totals.setdefault(r["surface"], {}).setdefault(
+            r.get("condition", "default"), {"from_mc": r["interval_start_mc"], "to_mc": r["interval_end_mc"],
+                                            "total_mm3": 0.0})
+        t["from_mc"], t["to_mc"] = min(t["from_mc"], r["interval_start_mc"]), max(t["to_mc"], r["interval_end_mc"])
+        t["total_mm3"] += r["predicted_mm3"]
+        t["measured_total_mm3"] = t.get("measured_total_mm3", 0.0) + r.get("volume_mm3", 0.0)
+        t["_unmeasured"] = t.get("_unmeasured", False) or "volume_mm3" not in r
+    for by_cond in totals.values():
+        for t in by_cond.values():
+            t["rate_mm3_per_mc"] = t["total_mm3"] / (t["to_mc"] - t["from_mc"])
+            t["rate_mg_per_mc"] = t["rate_mm3_per_mc"] * density_mg_per_mm3
+            if t.pop("_unmeasured", False):
+                t["measured_total_mm3"] = None
+    return totals
