@@ -38,7 +38,8 @@ wait $PR || { echo "predict failed" >&2; exit 1; }
 echo "== 5/5 diagnose (calibration, out-of-sample skill against baselines, effects or ambiguity, 5 Mc band, next test)"
 $BIN/tkrwear diagnose --run "$RUN" --measured $DATA
 echo
-echo "demo ($SOLVER) took $(( $(date +%s) - T0 )) s; results in $RUN/:"
-echo "  simulate/ap_micromotion.png, simulate/cumulative_backside_micromotion.png, simulate/maps_*.png,"
-echo "  identify-k/k_articular.png, predict/intervals_*.png, predict/wear_depth_*.png, predict/band.csv,"
-echo "  diagnose/report.md (ends with what to do next), diagnose/prediction_band.png, diagnose/residual_vs_cycles.png"
+echo "demo ($SOLVER) took $(( $(date +%s) - T0 )) s; the files it wrote in $RUN/ (ParaView: docs/paraview.md):"
+# listed from the run directory itself (emptied above), so only files this run wrote appear
+(cd "$RUN" && find . -type f \( -name '*.png' -o -name '*.md' -o -name '*.csv' -o -name '*.xdmf' -o -name '*.toml' \) \
+   -not -path './predict/worn/*' | sort | sed 's|^\./|  |')
+echo "  predict/worn/*/: $(find "$RUN/predict/worn" -name 'worn_*.xdmf' | wc -l) worn inserts (worn_NN.xdmf + .msh + .stl)"

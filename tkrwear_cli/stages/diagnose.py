@@ -50,6 +50,7 @@ def run_diagnose_stage(run_dir: Path, measured_csv: Path, effects: list[str] | N
     result = run_diagnose(measured, pred, tuple(effects) if effects else None, law=law, law_params=law_params,
                           conditions=conditions, n_boot=n_boot)
     result["surfaces_left_out"] = dropped
+    result["inputs"]["solver"] = _solver_of(run_dir)
     result["suggest"] = suggest
     with building(run_dir, "diagnose") as tmp:
         write_report(result, tmp)
@@ -146,6 +147,16 @@ def _print_headline(result: dict, progress) -> None:
         progress(f"diagnose: next test: {t['condition']} ({t['description']}), separation {t['min_separation']:.1f} SE")
     for i, s in enumerate(result["next_steps"]):
         progress(f"  next {i + 1}. {s}")
+
+
+def _solver_of(run_dir: Path) -> str:
+    """The solver label of the predict stage's contact (``stages.plots.solver_label``), for the figures."""
+    import json
+
+    from tkrwear_cli.stages.plots import solver_label
+
+    material = json.loads((Path(run_dir) / "predict" / "summary.json").read_text()).get("material") or "unknown"
+    return solver_label(material)
 
 
 def _only_predicted_surfaces(measured, pred):

@@ -16,9 +16,18 @@ def _plt():
     return plt
 
 
-def surface_map(ax, points, triangles, values, title, label, cmap="viridis"):
-    """A field on a surface seen from above (x = ML, y = AP)."""
-    tpc = ax.tripcolor(points[:, 0], points[:, 1], triangles, values, shading="gouraud", cmap=cmap)
+def solver_label(material_name: str) -> str:
+    """What solved the contact, for every figure's title: the fast path says what it leaves out."""
+    if material_name.startswith("rigid_"):
+        return f"fast path ({material_name}): articular only, no lock"
+    return f"deformable {material_name} insert, FE gait (articular + backside, lock)"
+
+
+def surface_map(ax, points, triangles, values, title, label, cmap="viridis", vmin=None, vmax=None):
+    """A field on a surface seen from above (x = ML, y = AP); ``vmin``/``vmax`` fix the colour scale
+    (the panels of one figure that show one quantity share it)."""
+    tpc = ax.tripcolor(points[:, 0], points[:, 1], triangles, values, shading="gouraud", cmap=cmap,
+                       vmin=vmin, vmax=vmax)
     ax.set_aspect("equal")
     ax.set_title(title, fontsize=9)
     ax.set_xlabel("x (mm, + medial)")
@@ -26,8 +35,11 @@ def surface_map(ax, points, triangles, values, title, label, cmap="viridis"):
     ax.figure.colorbar(tpc, ax=ax, label=label, shrink=0.8)
 
 
-def knee_simulate_plots(fields: dict, frames: list[dict], folder: Path) -> list[str]:
-    """Pressure and area over the cycle; pressure maps at 13, 45 and 70 %; sliding distance map."""
+def knee_simulate_plots(fields: dict, frames: list[dict], folder: Path, solver: str) -> list[str]:
+    """Pressure and area over the cycle; pressure maps at 13, 45 and 70 % (one colour scale); sliding map.
+
+    ``solver``: ``solver_label(...)``, in every figure's title with the surface it shows.
+    """
     plt = _plt()
     out = []
     pct = np.array([f.get("percent", i) for i, f in enumerate(frames)], dtype=float)
@@ -43,6 +55,9 @@ def knee_simulate_plots(fields: dict, frames: list[dict], folder: Path) -> list[
     for ax in axes:
         ax.set_xlabel("gait cycle (%) [ISO 14243-3, approximate beyond 14 %]")
         ax.grid(alpha=0.3)
+    axes[0].set_title("articular surface: contact pressure", fontsize=10)
+    axes[1].set_title("articular surface: contact area", fontsize=10)
+    fig.suptitle(solver, fontsize=10)
     fig.tight_layout()
     fig.savefig(folder / "pressure_over_cycle.png", dpi=110)
     plt.close(fig)
@@ -55,7 +70,7 @@ def knee_simulate_plots(fields: dict, frames: list[dict], folder: Path) -> list[
                 "k--", label="average of the condyles")
         ax.set_xlabel("gait cycle (%) [ISO 14243-3, approximate beyond 14 %]")
         ax.set_ylabel("AP micromotion of the insert rel. to the tray (um)")
-        ax.set_title("AP backside micromotion at the posterior distal edge (seed 3.3.1)", fontsize=10)
+        ax.set_title(f"backside: AP micromotion at the posterior distal edge (seed 3.3.1)\n{solver}", fontsize=10)
         ax.grid(alpha=0.3)
         ax.legend()
         fig.tight_layout()
@@ -66,7 +81,7 @@ def knee_simulate_plots(fields: dict, frames: list[dict], folder: Path) -> list[
         b = fields["backside"]
         fig, ax = plt.subplots(figsize=(6.5, 4.5))
         surface_map(ax, np.asarray(b["points_mm"]), np.asarray(b["triangles"]), np.asarray(b["cumulative_micromotion_um"]),
-                    "backside: cumulative micromotion over the cycle", "um", "viridis")
+                    f"backside: cumulative micromotion over the cycle\n{solver}", "um", "viridis")
         fig.tight_layout()
         fig.savefig(folder / "cumulative_backside_micromotion.png", dpi=110)
         plt.close(fig)
@@ -76,11 +91,14 @@ def knee_simulate_plots(fields: dict, frames: list[dict], folder: Path) -> list[
         pts, tri = np.asarray(f["points_mm"]), np.asarray(f["triangles"])
         want = [13, 45, 70]
         idx = [int(np.argmin(np.abs(pct - w))) for w in want] if len(pct) == len(p) else [0, len(p) // 2, -1]
-        fig, axes = plt.subplots(1, len(idx) + 1, figsize=(5 * (len(idx) + 1), 4))
+        fig, axes = plt.subplots(1, len(idx) + 1, figsize=(5 * (len(idx) + 1), 4.4))
+        p_max = max(float(p[i].max(initial=0.0)) for i in idx) or 1.0
         for ax, i in zip(axes, idx):
-            surface_map(ax, pts, tri, p[i], f"{surface}: pressure at {pct[i]:.0f} % of cycle", "MPa", "inferno")
+            surface_map(ax, pts, tri, p[i], f"{surface}: pressure at {pct[i]:.0f} % of cycle", "MPa", "inferno",
+                        vmin=0.0, vmax=p_max)
         slide = (np.linalg.norm(np.asarray(f["slip_mm"]), axis=2) * (p > 0)).sum(axis=0)
         surface_map(axes[-1], pts, tri, slide, f"{surface}: cumulative sliding in contact over the cycle", "mm")
+        fig.suptitle(f"{surface} surface, {solver}; the pressure panels share one colour scale", fontsize=10)
         fig.tight_layout()
         name = f"maps_{surface}.png"
         fig.savefig(folder / name, dpi=100)

@@ -93,7 +93,7 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
         band = _band(measured_csv, pred_table, tmp, progress) if measured_csv else None
         _write_csv(tmp / "intervals_detail.csv", rows)
         surfaces = sorted({r["surface"] for r in rows})
-        plots = _plots(run_dir, tmp, rows, records, w)
+        plots = _plots(run_dir, tmp, rows, records, w, cfg.material.name)
         worn_files = {c: _worn_xdmf(r) for c, r in all_records.items()}
         summary = {
             "status": "complete", "law": w.law, "law_params": _law_params(cfg, k_by_surface, surfaces),
@@ -271,9 +271,9 @@ def _errors_against(rows: list[dict], measured: dict) -> dict:
                 "per_interval_error_pct": e} for s, e in errors.items()}
 
 
-def _plots(run_dir: Path, tmp: Path, rows: list[dict], records, w) -> list[str]:
+def _plots(run_dir: Path, tmp: Path, rows: list[dict], records, w, material: str) -> list[str]:
     """Cumulative wear-depth maps and interval-volume plots per surface (default condition)."""
-    from tkrwear_cli.stages.plots import series_plot, wear_depth_maps
+    from tkrwear_cli.stages.plots import series_plot, solver_label, wear_depth_maps
     from tkrwear_cli.wear.evolution import SURFACE_TAGS
     from tkrwear_cli.wear.geometry_update import read_tagged_msh
 
@@ -284,13 +284,15 @@ def _plots(run_dir: Path, tmp: Path, rows: list[dict], records, w) -> list[str]:
         for rec in records:
             total[rec.surfaces[s]["node_ids"]] += rec.surfaces[s]["wear_depth_mm"]
         wear_depth_maps(base.points, base.triangles(*SURFACE_TAGS[s]), total,
-                        f"{s}: wear depth after {w.total_mc} Mc ({w.law})", tmp / f"wear_depth_{s}.png")
+                        f"{s}: wear depth after {w.total_mc} Mc ({w.law})\n{solver_label(material)}",
+                        tmp / f"wear_depth_{s}.png")
         sel = [r for r in rows if r["surface"] == s and r["condition"] == "default"]
         xs = [(r["interval_start_mc"] + r["interval_end_mc"]) / 2 for r in sel]
         mk = [(x, r["volume_mm3"], r["volume_sd_mm3"]) for x, r in zip(xs, sel) if "volume_mm3" in r]
         markers = {"measured mean +- SD": tuple(np.array(v) for v in zip(*mk))} if mk else {}
         series_plot(xs, {f"predicted ({w.law})": [r["predicted_mm3"] for r in sel]}, "cycles (Mc)",
-                    "interval wear volume (mm^3 per 0.5 Mc)", f"{s} interval wear", tmp / f"intervals_{s}.png", markers)
+                    "interval wear volume (mm^3 per 0.5 Mc)", f"{s} interval wear\n{solver_label(material)}",
+                    tmp / f"intervals_{s}.png", markers)
         plots += [f"wear_depth_{s}.png", f"intervals_{s}.png"]
     return plots
 

@@ -225,11 +225,11 @@ def _knee_stage_rank0(run_dir, man, cfg, overrides, progress, ck, ranks: int) ->
         from tkrwear_cli.stages.knee import write_gait_state
 
         summary["insert_stress"] = _insert_stress(tmp, cfg, stress, fields)
-        from tkrwear_cli.stages.plots import knee_simulate_plots
+        from tkrwear_cli.stages.plots import knee_simulate_plots, solver_label
 
         write_gait_state(tmp, chain, ranks)
 
-        summary["plots"] = knee_simulate_plots(fields, frames, tmp)
+        summary["plots"] = knee_simulate_plots(fields, frames, tmp, solver_label(cfg.material.name))
         write_json(tmp / SUMMARY, summary)
         write_manifest(tmp, "simulate", input_records(run_dir, man, [MESH_FILE, CONFIG_FILE]),
                        {**config_to_dict(cfg), "overrides": overrides}, run_dir, final_dir=run_dir / "simulate")
