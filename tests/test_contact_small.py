@@ -34,12 +34,27 @@ def test_full_slip_friction_tangential_force_is_mu_times_normal(tmp_path):
 
 
 def test_unloading_to_zero_load_gives_zero_pressure(tmp_path):
-    _, s = _run(tmp_path, unload="true")
+    run, s = _run(tmp_path, unload="true")
     last = s["steps"][-1]
     assert last["kind"] == "unload" and last["load_n"] == 0.0
     assert last["max_pressure_mpa"] == 0.0
     assert last["contact_area_mm2"] == 0.0
     assert abs(last["support_reaction_n"]) < 1e-6
+    # the field files of a benchmark part (docs/fields.md): time series in step numbers 1..F, single grid
+    import meshio
+
+    f = np.load(run / "simulate/fields_contact.npz")
+    with meshio.xdmf.TimeSeriesReader(run / "simulate/fields_contact.xdmf") as r:
+        r.read_points_cells()
+        steps = [r.read_data(k) for k in range(r.num_steps)]
+    assert [t for t, _, _ in steps] == [float(k + 1) for k in range(len(s["steps"]))]
+    for k, (_, pd, _) in enumerate(steps):
+        assert np.array_equal(pd["pressure_mpa"], f["pressure_mpa"][k])
+    m = meshio.read(run / "simulate/fields_contact_cycle.xdmf")
+    assert np.array_equal(m.point_data["max_pressure_mpa"], f["pressure_mpa"].max(axis=0))
+    assert np.array_equal(m.point_data["nodal_area_mm2"], f["nodal_area_mm2"])
+    with meshio.xdmf.TimeSeriesReader(run / "simulate/displacement.xdmf") as r:  # DOLFINx's own
+        assert r.num_steps == len(s["steps"])
 
 
 def test_j2_yields_and_keeps_equilibrium(tmp_path):

@@ -343,3 +343,30 @@ def test_insert_plastic_strain_at_chosen_frames_is_the_j2_state(mesh):
         assert p.min() >= 0 and p.max() == pytest.approx(res.records[i].max_plastic_strain, rel=1e-12)
         assert np.all(f["von_mises_mpa"] <= j2.hardening.yield_stress(p) * (1 + 1e-9))
     assert max(f["equivalent_plastic_strain"].max() for _, f in st["frames"].values()) > 0  # it yields
+
+
+def test_insert_stress_files_open_in_meshio(run_cocr, tmp_path):
+    """``io.fieldfiles.write_insert_stress`` (what simulate writes): the single grid opens with meshio.read
+    and holds the named fields; the time series' times are the frames' percents; the point field
+    contact_pressure_mpa is the surface fields' pressure at that frame."""
+    import meshio
+
+    from tkrwear_cli.io.fieldfiles import write_insert_stress
+
+    files, out = write_insert_stress(tmp_path, run_cocr.insert_stress, run_cocr.fields)
+    (row,) = out["frames"]
+    assert row["percent"] == FRAMES[-1][0] and row["max_equivalent_plastic_strain"] is None
+    m = meshio.read(tmp_path / row["file"])
+    assert set(m.point_data) == {"contact_pressure_mpa", "displacement_mm"}
+    assert set(m.cell_data) == {"von_mises_mpa", "stress_mpa"}  # elastic: no plastic strain field
+    st = run_cocr.insert_stress
+    assert np.array_equal(m.cell_data["von_mises_mpa"][0], st["frames"][len(FRAMES) - 1][1]["von_mises_mpa"])
+    assert row["max_von_mises_mpa"] == pytest.approx(float(m.cell_data["von_mises_mpa"][0].max()), rel=1e-15)
+    for surf in ("articular", "backside"):
+        f = run_cocr.fields[surf]
+        idx = np.searchsorted(st["node_ids"], f["node_ids"])
+        assert np.array_equal(m.point_data["contact_pressure_mpa"][idx], f["pressure_mpa"][-1])
+    with meshio.xdmf.TimeSeriesReader(tmp_path / "insert_stress.xdmf") as r:
+        r.read_points_cells()
+        assert [r.read_data(k)[0] for k in range(r.num_steps)] == [float(FRAMES[-1][0])]
+    assert "insert_stress.xdmf" in files
