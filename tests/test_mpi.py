@@ -63,6 +63,20 @@ def test_knee_gait_stage_on_two_ranks_matches_serial(tmp_path):
         assert np.array_equal(fa["node_ids"], fb["node_ids"])
         assert np.allclose(fb["pressure_mpa"], fa["pressure_mpa"], rtol=1e-6, atol=1e-6)
         assert np.allclose(fb["slip_mm"], fa["slip_mm"], rtol=1e-5, atol=1e-9)
+    # the insert's stress fields, gathered from the ranks: the same cells carry the same stress
+    import meshio
+
+    sa, sb = a["insert_stress"]["frames"], b["insert_stress"]["frames"]
+    assert [r["percent"] for r in sa] == [r["percent"] for r in sb] and len(sa) == 2
+    for ra, rb in zip(sa, sb):
+        assert rb["max_von_mises_mpa"] == pytest.approx(ra["max_von_mises_mpa"], rel=1e-5)
+        ma, mb = meshio.read(serial / "simulate" / ra["file"]), meshio.read(parallel / "simulate" / rb["file"])
+        assert np.array_equal(ma.points, mb.points)
+        ta, tb = np.sort(ma.cells[0].data, axis=1), np.sort(mb.cells[0].data, axis=1)
+        oa, ob = np.lexsort(ta.T[::-1]), np.lexsort(tb.T[::-1])
+        assert np.array_equal(ta[oa], tb[ob])
+        va, vb = ma.cell_data["von_mises_mpa"][0][oa], mb.cell_data["von_mises_mpa"][0][ob]
+        assert np.allclose(vb, va, rtol=1e-5, atol=1e-6 * va.max())
     # the gait state holds per-rank arrays: written for a serial run only (identify-k then recomputes)
     assert (serial / "simulate/gait_state.pkl").is_file() and not (parallel / "simulate/gait_state.pkl").exists()
     assert not (parallel / "simulate.partial").exists()
