@@ -235,7 +235,8 @@ def run_identify_k(run_dir: Path, measured_csv: Path, implant: str = "all", over
                     series[f"implant {imp}"] = [r["k_mm3_per_nm"] for r in sel]
                 xs = [(r["interval_start_mc"] + r["interval_end_mc"]) / 2 for r in rows
                       if r["surface"] == surface and r["implant"] == list(targets)[0]]
-                series_plot(xs, series, "cycles (Mc)", "k (mm^3/(N m))", f"{surface}: Archard factor per interval\n{solver_label(cfg.material.name)}",
+                series_plot(xs, series, "cycles (Mc)", "k (mm^3/(N m))",
+                            f"{surface}: Archard factor per interval\n{solver_label(cfg.material.name)}",
                             tmp / f"k_{surface}.png")
         if summary["k_articular_mean"] and summary["k_backside_mean"]:
             summary["k_ratio_backside_to_articular"] = summary["k_backside_mean"] / summary["k_articular_mean"]

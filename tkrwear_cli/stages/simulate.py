@@ -8,7 +8,6 @@ writes the files.
 
 from __future__ import annotations
 
-import json
 import shutil
 import time
 from pathlib import Path
