@@ -57,3 +57,28 @@ def test_deformable_knee_gait_through_the_cli(tmp_path):
         assert len(rows) == 2 and all(x["predicted_mm3"] > 0 for x in rows), surface
         vc = p["volume_check"][surface]
         assert vc["mesh_lost_mm3"] == pytest.approx(vc["depth_sum_mm3"], rel=0.02)
+    # issue 18: the insert's stress at the default frames (nearest to 13 and 45 % of 12 frames: 16.7, 41.7 %),
+    # every XDMF file opens in meshio, the worn inserts carry both surfaces' fields
+    import csv
+
+    import meshio
+
+    st = s["insert_stress"]
+    assert [fr["percent"] for fr in st["frames"]] == pytest.approx([200 / 12, 500 / 12])
+    for fr in st["frames"]:
+        m = meshio.read(r / "simulate" / fr["file"])
+        assert {"von_mises_mpa", "stress_mpa", "equivalent_plastic_strain"} <= set(m.cell_data)
+        assert fr["max_von_mises_mpa"] == pytest.approx(float(m.cell_data["von_mises_mpa"][0].max()), rel=1e-12)
+        assert fr["max_equivalent_plastic_strain"] > 0  # J2: the lock's interference yields at seating
+    back = meshio.read(r / "simulate/fields_backside_cycle.xdmf").point_data
+    fb = np.load(r / "simulate/fields_backside.npz")
+    assert np.array_equal(back["cumulative_micromotion_um"], fb["cumulative_micromotion_um"])
+    with meshio.xdmf.TimeSeriesReader(r / "simulate/fields_backside.xdmf") as ts:
+        ts.read_points_cells()
+        assert [ts.read_data(k)[0] for k in range(ts.num_steps)] == pytest.approx([100 * k / 12 for k in range(1, 13)])
+    upd = list(csv.DictReader(open(r / "predict/updates.csv")))
+    for k in (1, 2):
+        pd = meshio.read(r / f"predict/worn/default/worn_{k:02d}.xdmf").point_data
+        vol = sum(float(u["wear_volume_depth_mm3"]) for u in upd if float(u["end_mc"]) == 0.5 * k)
+        assert float((pd["wear_depth_mm"] * pd["nodal_area_mm2"]).sum()) == pytest.approx(vol, rel=1e-9)
+        assert pd["max_pressure_mpa"][fb["node_ids"]].max() > 0  # the backside's pressure is there
