@@ -10,7 +10,7 @@
 # assumptions (docs/geometry.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-BIN=.venv/bin
+BIN=${BIN:-.venv/bin}  # override to run with another venv
 DATA=data/knee_simulator_amk_interval_wear.csv
 SOLVER=${DEMO_SOLVER:-j2}
 RUN=${RUN:-runs/demo_amk_$SOLVER}

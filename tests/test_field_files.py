@@ -122,7 +122,7 @@ def test_rates_and_totals_recomputed(run):
     total = sum(r["predicted_mm3"] for r in rows)
     assert (t["from_mc"], t["to_mc"]) == (0.0, 1.0) and t["total_mm3"] == pytest.approx(total, rel=1e-12)
     assert t["rate_mm3_per_mc"] == pytest.approx(total / 1.0, rel=1e-12)
-    assert t["measured_total_mm3"] is None  # predicted without --measured
+    assert t["measured_total_mm3"] is None and t["measured_range"] is None  # predicted without --measured
 
 
 def test_console_table_prints_small_volumes_and_the_total():
@@ -139,6 +139,11 @@ def test_console_table_prints_small_volumes_and_the_total():
     assert "0.0009877" in text or "0.0009876" in text
     assert "total 0.0-1.0" in text and f"{0.0012345 + 0.00098765:.4g}" in text
     assert f"{(0.0012345 + 0.00098765) * 0.936:.4g}" in text  # mg/Mc of the whole run (1 Mc)
+    rows[0].update(volume_mm3=0.002, volume_sd_mm3=0.0005, error_pct=-38.3)  # a measured first interval only
+    t = wear_rates(rows, 0.936)["backside"]["default"]
+    assert t["measured_total_mm3"] is None
+    assert t["measured_range"] == {"from_mc": 0.0, "to_mc": 0.5, "predicted_mm3": 0.0012345, "measured_mm3": 0.002,
+                                   "predicted_mm3_per_mc": pytest.approx(0.002469), "measured_mm3_per_mc": 0.004}
 
 
 def test_stress_frames_are_refused_by_the_rigid_path_and_checked():

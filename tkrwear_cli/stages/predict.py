@@ -326,6 +326,12 @@ def _print_table(rows, totals, progress):
             progress(f"{key[0][:4]}/{key[1][:9]:9s}    total {t['from_mc']:.1f}-{t['to_mc']:.1f}  {t['total_mm3']:12.4g}  "
                      f"{t['rate_mm3_per_mc']:9.4g}  {t['rate_mg_per_mc']:9.4g}"
                      + (f"  {t['measured_total_mm3']:8.4g} (sum of the means)" if t["measured_total_mm3"] else ""))
+            mr = t["measured_range"]
+            if mr and t["measured_total_mm3"] is None:
+                progress(f"{key[0][:4]}/{key[1][:9]:9s}    total {mr['from_mc']:.1f}-{mr['to_mc']:.1f}  "
+                         f"{mr['predicted_mm3']:12.4g}  {mr['predicted_mm3_per_mc']:9.4g}  "
+                         f"{mr['predicted_mm3_per_mc'] * PE_DENSITY_MG_PER_MM3:9.4g}  {mr['measured_mm3']:8.4g} "
+                         f"(the measured intervals: sum of the means, {mr['measured_mm3_per_mc']:.4g} mm^3/Mc)")
         if r is None:
             break
         key = (r["surface"], r["condition"])

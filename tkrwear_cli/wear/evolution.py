@@ -301,28 +301,40 @@ def interval_rows(records: list, interval_mc: float) -> list[dict]:
 
 
 def wear_rates(rows: list[dict], density_mg_per_mm3: float) -> dict:
-    """Rates of interval rows (``interval_rows`` form, after any effects) and the total per (surface, condition).
+    """Rates of interval rows (``interval_rows`` form, after any effects) and the totals per (surface, condition).
 
     Each row gains ``rate_mm3_per_mc = predicted_mm3 / (interval_end_mc - interval_start_mc)`` and
     ``rate_mg_per_mc = rate_mm3_per_mc x density``. Returns ``{surface: {condition: {from_mc, to_mc,
     total_mm3 (sum of the intervals), rate_mm3_per_mc = total / (to - from), rate_mg_per_mc,
-    measured_total_mm3 (sum of the rows' measured ``volume_mm3``, None unless every row has one)}}}``.
+    measured_total_mm3 (sum of the rows' measured ``volume_mm3``, None unless every row has one),
+    measured_range}}}``; ``measured_range`` (None without measured rows) sums the rows that have a
+    measured volume: ``from_mc``, ``to_mc``, ``predicted_mm3``, ``measured_mm3`` and their rates
+    ``predicted_mm3_per_mc``, ``measured_mm3_per_mc`` (over the summed interval lengths).
     """
     totals: dict = {}
     for r in rows:
-        r["rate_mm3_per_mc"] = r["predicted_mm3"] / (r["interval_end_mc"] - r["interval_start_mc"])
+        length = r["interval_end_mc"] - r["interval_start_mc"]
+        r["rate_mm3_per_mc"] = r["predicted_mm3"] / length
         r["rate_mg_per_mc"] = r["rate_mm3_per_mc"] * density_mg_per_mm3
         t = totals.setdefault(r["surface"], {}).setdefault(
             r.get("condition", "default"), {"from_mc": r["interval_start_mc"], "to_mc": r["interval_end_mc"],
-                                            "total_mm3": 0.0})
+                                            "total_mm3": 0.0, "_meas": []})
         t["from_mc"], t["to_mc"] = min(t["from_mc"], r["interval_start_mc"]), max(t["to_mc"], r["interval_end_mc"])
         t["total_mm3"] += r["predicted_mm3"]
-        t["measured_total_mm3"] = t.get("measured_total_mm3", 0.0) + r.get("volume_mm3", 0.0)
-        t["_unmeasured"] = t.get("_unmeasured", False) or "volume_mm3" not in r
+        if "volume_mm3" in r:
+            t["_meas"].append((r["interval_start_mc"], r["interval_end_mc"], length, r["predicted_mm3"], r["volume_mm3"]))
+        t["_all_measured"] = t.get("_all_measured", True) and "volume_mm3" in r
     for by_cond in totals.values():
         for t in by_cond.values():
             t["rate_mm3_per_mc"] = t["total_mm3"] / (t["to_mc"] - t["from_mc"])
             t["rate_mg_per_mc"] = t["rate_mm3_per_mc"] * density_mg_per_mm3
-            if t.pop("_unmeasured", False):
-                t["measured_total_mm3"] = None
+            meas = t.pop("_meas")
+            t["measured_total_mm3"] = sum(m[4] for m in meas) if t.pop("_all_measured") else None
+            t["measured_range"] = None
+            if meas:
+                length = sum(m[2] for m in meas)
+                pred, vol = sum(m[3] for m in meas), sum(m[4] for m in meas)
+                t["measured_range"] = {"from_mc": min(m[0] for m in meas), "to_mc": max(m[1] for m in meas),
+                                       "predicted_mm3": pred, "measured_mm3": vol,
+                                       "predicted_mm3_per_mc": pred / length, "measured_mm3_per_mc": vol / length}
     return totals
