@@ -24,7 +24,8 @@ from tkrwear_cli.io.meshfiles import read_mesh
 from tkrwear_cli.stages.common import SUMMARY, building, input_records, read_manifest, sha256, write_manifest
 from tkrwear_cli.stages.runconfig import CONFIG_FILE, MESH_FILE
 from tkrwear_cli.stages.runconfig import upstream_config, with_overrides
-from tkrwear_cli.wear.evolution import interval_rows
+from tkrwear_cli.io.measured import PE_DENSITY_MG_PER_MM3
+from tkrwear_cli.wear.evolution import interval_rows, wear_rates
 from tkrwear_cli.wear.factory import law_factory
 
 INTERVAL_MC = 0.5
@@ -91,12 +92,13 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
         _write_csv(tmp / "updates.csv", upd_rows)
         pred_table = _prediction_table(rows, cfg, progress)
         errors = _errors_against(rows, _measured_means(measured_csv))
+        totals = wear_rates(rows, PE_DENSITY_MG_PER_MM3)
         write_predictions(pred_table, tmp / "intervals.csv")
         band = _band(measured_csv, pred_table, tmp, progress) if measured_csv else None
         _write_csv(tmp / "intervals_detail.csv", rows)
         surfaces = sorted({r["surface"] for r in rows})
-        plots, depth_max = _plots(run_dir, tmp, rows, records, w)
-        _worn_xdmf(records)
+        plots, depth_max = _plots(run_dir, tmp, rows, records, w, cfg.material.name)
+        worn_files = {c: _worn_xdmf(r) for c, r in all_records.items()}
         summary = {
             "status": "complete", "law": w.law, "law_params": _law_params(cfg, k_by_surface, surfaces),
             "contact_model": meta.get("contact_model"), "material": cfg.material.name,
@@ -104,13 +106,16 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
             "approximate_loading": bool(meta.get("approximate_loading", True)),
             "update_mc": w.update_mc, "total_mc": w.total_mc, "creep": w.creep, "effects": sorted(w.effects),
             "conditions": {c: list(cfg.conditions.get(c, [])) for c in conditions},
-            "intervals": rows, "errors": errors, "prediction_band": band,
+            "intervals": rows, "totals": totals, "density_mg_per_mm3": PE_DENSITY_MG_PER_MM3,
+            "density_source": "UHMWPE, the density the shipped gravimetric data were converted with "
+                              "(data/knee_simulator_amk_interval_wear.csv header); an assumption for other data",
+            "errors": errors, "prediction_band": band,
             "measured_target": str(measured_csv) if measured_csv else None,
             "volume_check": {s: {"depth_sum_mm3": float(sum(r.surfaces[s]["wear_volume_depth_mm3"] for r in records)),
                                  "mesh_lost_mm3": float(sum(r.surfaces[s]["wear_volume_mesh_mm3"] for r in records))}
                              for s in surfaces},
             "cumulative_max_wear_depth_mm": depth_max,
-            "plots": plots, "wall_s": time.perf_counter() - t0,
+            "plots": plots, "worn_files": worn_files, "wall_s": time.perf_counter() - t0,
         }
         write_json(tmp / SUMMARY, summary)
         inputs = input_records(run_dir, man, [MESH_FILE, CONFIG_FILE]) + input_records(run_dir, sim_man, ["summary.json"])
@@ -119,7 +124,7 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
         write_manifest(tmp, "predict", inputs, {**config_to_dict(cfg), "overrides": list(overrides or [])}, run_dir,
                        final_dir=run_dir / "predict")
     shutil.rmtree(run_dir / PARTIAL, ignore_errors=True)
-    _print_table(rows, progress)
+    _print_table(rows, totals, progress)
     progress(f"predict: {time.perf_counter() - t0:.0f} s -> {run_dir / 'predict'} (plots: {', '.join(plots)})")
     return summary
 
@@ -271,10 +276,10 @@ def _errors_against(rows: list[dict], measured: dict) -> dict:
                 "per_interval_error_pct": e} for s, e in errors.items()}
 
 
-def _plots(run_dir: Path, tmp: Path, rows: list[dict], records, w) -> tuple[list[str], dict]:
+def _plots(run_dir: Path, tmp: Path, rows: list[dict], records, w, material: str) -> tuple[list[str], dict]:
     """Cumulative wear-depth maps and interval-volume plots per surface (default condition); also
     the largest cumulative wear depth per surface (mm, the sum of the updates' nodal depths)."""
-    from tkrwear_cli.stages.plots import series_plot, wear_depth_maps
+    from tkrwear_cli.stages.plots import series_plot, solver_label, wear_depth_maps
     from tkrwear_cli.wear.evolution import SURFACE_TAGS
     from tkrwear_cli.wear.geometry_update import read_tagged_msh
 
@@ -288,30 +293,59 @@ def _plots(run_dir: Path, tmp: Path, rows: list[dict], records, w) -> tuple[list
         np.savez_compressed(tmp / f"wear_depth_{s}.npz", points_mm=base.points, triangles=base.triangles(*SURFACE_TAGS[s]),
                             depth_mm=total)  # for `tkrwear compare`'s maps on one colour scale
         wear_depth_maps(base.points, base.triangles(*SURFACE_TAGS[s]), total,
-                        f"{s}: wear depth after {w.total_mc} Mc ({w.law})", tmp / f"wear_depth_{s}.png")
+                        f"{s}: wear depth after {w.total_mc} Mc ({w.law})\n{solver_label(material)}",
+                        tmp / f"wear_depth_{s}.png")
         sel = [r for r in rows if r["surface"] == s and r["condition"] == "default"]
         xs = [(r["interval_start_mc"] + r["interval_end_mc"]) / 2 for r in sel]
         mk = [(x, r["volume_mm3"], r["volume_sd_mm3"]) for x, r in zip(xs, sel) if "volume_mm3" in r]
         markers = {"measured mean +- SD": tuple(np.array(v) for v in zip(*mk))} if mk else {}
         series_plot(xs, {f"predicted ({w.law})": [r["predicted_mm3"] for r in sel]}, "cycles (Mc)",
-                    "interval wear volume (mm^3 per 0.5 Mc)", f"{s} interval wear", tmp / f"intervals_{s}.png", markers)
+                    "interval wear volume (mm^3 per 0.5 Mc)", f"{s} interval wear\n{solver_label(material)}",
+                    tmp / f"intervals_{s}.png", markers)
         plots += [f"wear_depth_{s}.png", f"intervals_{s}.png"]
     return plots, depth_max
 
 
-def _worn_xdmf(records) -> None:
-    """Each worn insert's tetrahedra also as XDMF (ParaView, meshio)."""
-    import meshio
+def _worn_xdmf(records) -> list[str]:
+    """Each worn insert's tetrahedra as XDMF + HDF5 with the depths and the driving cycle's fields
+    as point data (``io.fieldfiles.worn_point_data``; ParaView, ``meshio.read``)."""
+    from tkrwear_cli.io.fieldfiles import worn_point_data, write_grid
 
-    for rec in records:
+    if not records:
+        return []
+    m = read_mesh(records[0].worn_msh)
+    data = worn_point_data(records, len(m.points))
+    out = []
+    for rec, pd in zip(records, data):
         m = read_mesh(rec.worn_msh)
-        meshio.write(rec.worn_msh.with_suffix(".xdmf"), meshio.Mesh(m.points, [c for c in m.cells if c.type == "tetra"]))
+        tets = np.concatenate([c.data for c in m.cells if c.type == "tetra"])
+        out += [p.name for p in write_grid(rec.worn_msh.with_suffix(".xdmf"), m.points, {"tetra": tets}, pd)]
+    return out
 
 
-def _print_table(rows, progress):
-    progress("\nsurface    interval (Mc)  predicted mm^3  measured mm^3 (mean +- SD)  error %")
-    for r in rows:
-        meas = f"{r['volume_mm3']:8.3f} +- {r['volume_sd_mm3']:.3f}" if "volume_mm3" in r else "        -        "
+def _print_table(rows, totals, progress):
+    """Per interval: predicted volume (4 significant digits, for small backside values), its rate in mm^3/Mc
+    and mg/Mc, the measured mean +- SD and the error; then the total of each surface and condition."""
+    progress(f"\nsurface/condition  interval (Mc)  predicted mm^3    mm^3/Mc      mg/Mc  "
+             f"measured mm^3 (mean +- SD)  error %   (mg: x {PE_DENSITY_MG_PER_MM3} mg/mm^3)")
+    key = None
+    for r in rows + [None]:
+        if key is not None and (r is None or (r["surface"], r["condition"]) != key):
+            t = totals[key[0]][key[1]]
+            progress(f"{key[0][:4]}/{key[1][:9]:9s}    total {t['from_mc']:.1f}-{t['to_mc']:.1f}  {t['total_mm3']:12.4g}  "
+                     f"{t['rate_mm3_per_mc']:9.4g}  {t['rate_mg_per_mc']:9.4g}"
+                     + (f"  {t['measured_total_mm3']:8.4g} (sum of the means)" if t["measured_total_mm3"] else ""))
+            mr = t["measured_range"]
+            if mr and t["measured_total_mm3"] is None:
+                progress(f"{key[0][:4]}/{key[1][:9]:9s}    total {mr['from_mc']:.1f}-{mr['to_mc']:.1f}  "
+                         f"{mr['predicted_mm3']:12.4g}  {mr['predicted_mm3_per_mc']:9.4g}  "
+                         f"{mr['predicted_mm3_per_mc'] * PE_DENSITY_MG_PER_MM3:9.4g}  {mr['measured_mm3']:8.4g} "
+                         f"(the measured intervals: sum of the means, {mr['measured_mm3_per_mc']:.4g} mm^3/Mc)")
+        if r is None:
+            break
+        key = (r["surface"], r["condition"])
+        meas = f"{r['volume_mm3']:8.4g} +- {r['volume_sd_mm3']:<7.3g}" if "volume_mm3" in r else f"{'-':^19s}"
         err = f"{r['error_pct']:+7.1f}" if "error_pct" in r else "      -"
-        progress(f"{r['surface'][:4]}/{r['condition'][:9]:9s} {r['interval_start_mc']:.1f}-{r['interval_end_mc']:.1f}      "
-                 f"{r['predicted_mm3']:10.3f}      {meas}          {err}")
+        progress(f"{r['surface'][:4]}/{r['condition'][:9]:9s}    {r['interval_start_mc']:.1f}-{r['interval_end_mc']:.1f}"
+                 f"        {r['predicted_mm3']:12.4g}  {r['rate_mm3_per_mc']:9.4g}  {r['rate_mg_per_mc']:9.4g}  "
+                 f"{meas}        {err}")

@@ -8,7 +8,6 @@ writes the files.
 
 from __future__ import annotations
 
-import json
 import shutil
 import time
 from contextlib import nullcontext
@@ -23,7 +22,7 @@ from tkrwear_cli.io.atomic import write_json
 from tkrwear_cli.stages.common import SUMMARY, building, input_records, read_manifest, write_manifest
 from tkrwear_cli.stages.runconfig import CONFIG_FILE, MESH_FILE, effective_config
 
-FIELD_ARRAYS = ("pressure_mpa", "slip_mm", "shear_traction_mpa", "displacement_mm", "gap_mm")
+FIELD_ARRAYS = ("pressure_mpa", "slip_mm", "shear_traction_mpa", "displacement_mm", "gap_mm")  #: npz arrays per step
 
 
 def run_simulate(run_dir: Path, overrides: list[str] | None = None, progress=print) -> dict:
@@ -152,11 +151,13 @@ def _run_rigid(cfg: RunConfig, say):
     return steps, None, None, meta
 
 
-def _write_fields(folder: Path, surface: str, fields: dict, cfg: RunConfig, meta: dict) -> None:
-    """``fields_<surface>.npz`` (for the wear stages) and ``fields_<surface>.xdmf`` (ParaView)."""
-    import meshio
+def _write_fields(folder: Path, surface: str, fields: dict, cfg: RunConfig, meta: dict, times=None) -> list[str]:
+    """``fields_<surface>.npz`` (wear stages), ``.xdmf`` time series and ``_cycle.xdmf`` (docs/fields.md).
 
-    from tkrwear_cli.io.atomic import atomic_path
+    ``times``: the time value of each step in the time series, the percent of the gait cycle for a
+    knee; default the step number 1..F (benchmark parts).
+    """
+    from tkrwear_cli.io.fieldfiles import write_surface_fields
 
     info = {"surface": surface, "units": {"points_mm": "mm", "pressure_mpa": "MPa", "slip_mm": "mm",
                                           "shear_traction_mpa": "MPa", "nodal_area_mm2": "mm^2"},
@@ -166,17 +167,9 @@ def _write_fields(folder: Path, surface: str, fields: dict, cfg: RunConfig, meta
         info.update({"material": cfg.material.name, "symmetry": cfg.geometry.symmetry})
     else:
         info.update({"material": meta.get("material"), "symmetry": "full"})
-    with atomic_path(folder / f"fields_{surface}.npz") as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, meta=json.dumps(info), **fields)
-    with meshio.xdmf.TimeSeriesWriter(folder / f"fields_{surface}.xdmf", data_format="XML") as w:
-        w.write_points_cells(fields["points_mm"], [("triangle", fields["triangles"])])
-        n = len(fields["nodal_area_mm2"])
-        w.write_data(0.0, point_data={k: np.asarray(v) for k, v in fields.items()
-                                      if k not in ("node_ids",) and np.ndim(v) == 1 and len(v) == n})
-        n_steps = len(fields["pressure_mpa"])
-        for s in range(n_steps):
-            w.write_data(float(s + 1), point_data={k: fields[k][s] for k in FIELD_ARRAYS if k in fields})
+    if times is None:
+        times = np.arange(1, len(fields["pressure_mpa"]) + 1, dtype=float)
+    return write_surface_fields(folder, surface, fields, info, times)
 
 
 def _run_knee_stage(run_dir: Path, man: dict, cfg, overrides: list[str], progress) -> dict:
@@ -225,8 +218,10 @@ def _knee_stage_rank0(run_dir, man, cfg, overrides, progress, ck, ranks: int) ->
         if meta.get("resumed_from"):
             progress(f"simulate: resumed from the checkpoint at cycle {meta['resumed_from']['cycle']} frame "
                      f"{meta['resumed_from']['frame']}")
+        stress = meta.pop("insert_stress", None)
+        percent = np.array([fr["percent"] for fr in frames], dtype=float)
         for surface, f in fields.items():
-            _write_fields(tmp, surface, {k: v for k, v in f.items() if not isinstance(v, str)}, None, meta)
+            _write_fields(tmp, surface, {k: v for k, v in f.items() if not isinstance(v, str)}, None, meta, percent)
         summary = {"status": "complete", "material": cfg.material.name, "contact_model": meta.get("contact_model"),
                    "mpi_ranks": ranks,
                    "design": cfg.name, "lock": cfg.lock.kind, "tray_finish": cfg.contact.tray_finish,
@@ -234,11 +229,13 @@ def _knee_stage_rank0(run_dir, man, cfg, overrides, progress, ck, ranks: int) ->
                    **{k: v for k, v in meta.items() if k not in ("contact_model",)},
                    "wall_s": time.perf_counter() - t0, "frames": frames}
         from tkrwear_cli.stages.knee import write_gait_state
-        from tkrwear_cli.stages.plots import knee_simulate_plots
+
+        summary["insert_stress"] = _insert_stress(tmp, cfg, stress, fields)
+        from tkrwear_cli.stages.plots import knee_simulate_plots, solver_label
 
         write_gait_state(tmp, chain, ranks)
 
-        summary["plots"] = knee_simulate_plots(fields, frames, tmp)
+        summary["plots"] = knee_simulate_plots(fields, frames, tmp, solver_label(cfg.material.name))
         write_json(tmp / SUMMARY, summary)
         write_manifest(tmp, "simulate", input_records(run_dir, man, [MESH_FILE, CONFIG_FILE]),
                        {**config_to_dict(cfg), "overrides": overrides}, run_dir, final_dir=run_dir / "simulate")
@@ -246,6 +243,21 @@ def _knee_stage_rank0(run_dir, man, cfg, overrides, progress, ck, ranks: int) ->
         shutil.rmtree(ck.dir, ignore_errors=True)
     progress(f"simulate: {len(frames)} frames in {summary['wall_s']:.1f} s -> {run_dir / 'simulate'}")
     return summary
+
+
+def _insert_stress(tmp: Path, cfg, stress, fields) -> dict:
+    """Write the insert's stress fields (deformable gait) and return the summary's ``insert_stress``."""
+    from tkrwear_cli.io.fieldfiles import write_insert_stress
+
+    if cfg.material.is_rigid:
+        return {"frames": [], "note": "rigid-body fast path: no deformable insert, no stress fields"}
+    if not stress:
+        return {"frames": [], "note": "gait.stress_frames_percent = []: no stress fields requested"}
+    files, out = write_insert_stress(tmp, stress, fields)
+    plastic = ("equivalent_plastic_strain: accumulated J2 plastic strain p (cell mean)" if cfg.material.name == "j2"
+               else f"equivalent_plastic_strain: absent ({cfg.material.name} has no plasticity)")
+    return {**out, "files": files, "requested_percent": cfg.gait.stress_frames_percent or [13.0, 45.0],
+            "note": "von Mises of the cell-mean stress (MPa); " + plastic}
 
 
 #: config fields a rerun may change and still continue from a checkpoint

@@ -175,8 +175,13 @@ def evolve(msh_path: Path, simulate: Callable[[Path], dict], make_law: Callable[
     One ``UpdateRecord`` per update, with per surface: ``wear_volume_depth_mm3`` (sum of
     nodal depth x nodal area), ``wear_volume_mesh_mm3`` (mesh volume lost by the wear
     displacement alone), ``creep_volume_mm3``, ``max_wear_depth_mm``, ``max_creep_mm``,
-    ``mean_pressure_mpa``, ``mean_cross_shear``, ``sliding_distance_mm`` and what the law's
-    ``for_interval`` noted.
+    ``mean_pressure_mpa``, ``mean_cross_shear``, ``sliding_distance_mm``, what the law's
+    ``for_interval`` noted, and the per-node arrays (indexed like ``node_ids``, the surface's nodes
+    in the mesh) ``wear_depth_mm``, ``creep_depth_mm`` (mm, this update), ``node_max_pressure_mpa``
+    (max over the frames of the cycle simulated at the start of the update, MPa),
+    ``node_sliding_in_contact_mm`` (in-plane slip summed over that cycle's frames in contact, mm) and
+    ``node_area_mm2`` (the nodal areas the volumes are summed with, on the surface simulated at the
+    start of the update).
     """
     if not intervals:
         raise TkrwearError("evolve: no geometry update intervals")
@@ -215,7 +220,12 @@ def evolve(msh_path: Path, simulate: Callable[[Path], dict], make_law: Callable[
             c = _creep_depth(points, ids, surface, frames, t0_mc, t1_mc, cycles_per_minute) if creep else np.zeros(len(ids))
             depth_creep[ids] += c
             rec.surfaces[surface] = {**_surface_row(d, c, frames), **notes,
-                                     "node_ids": ids, "wear_depth_mm": d, "creep_depth_mm": c}
+                                     "node_ids": ids, "wear_depth_mm": d, "creep_depth_mm": c,
+                                     # the cycle that drove this update, per node (worn-insert files, docs/fields.md)
+                                     "node_max_pressure_mpa": frames.pressure_mpa.max(axis=0),
+                                     "node_sliding_in_contact_mm":
+                                         (frames.slip_length_mm * (frames.pressure_mpa > 0)).sum(axis=0),
+                                     "node_area_mm2": frames.nodal_area_mm2}
         try:
             lost = volume_lost_mm3(points, ins.moved(points, depth_wear, normals), ins.tets)
             new_points = ins.moved(points, depth_wear + depth_creep, normals)
@@ -288,3 +298,43 @@ def interval_rows(records: list, interval_mc: float) -> list[dict]:
                 "mean_cross_shear": float(np.mean([x["mean_cross_shear"] for x in r])),
                 "sliding_distance_mm": float(np.mean([x["sliding_distance_mm"] for x in r]))})
     return rows
+
+
+def wear_rates(rows: list[dict], density_mg_per_mm3: float) -> dict:
+    """Rates of interval rows (``interval_rows`` form, after any effects) and the totals per (surface, condition).
+
+    Each row gains ``rate_mm3_per_mc = predicted_mm3 / (interval_end_mc - interval_start_mc)`` and
+    ``rate_mg_per_mc = rate_mm3_per_mc x density``. Returns ``{surface: {condition: {from_mc, to_mc,
+    total_mm3 (sum of the intervals), rate_mm3_per_mc = total / (to - from), rate_mg_per_mc,
+    measured_total_mm3 (sum of the rows' measured ``volume_mm3``, None unless every row has one),
+    measured_range}}}``; ``measured_range`` (None without measured rows) sums the rows that have a
+    measured volume: ``from_mc``, ``to_mc``, ``predicted_mm3``, ``measured_mm3`` and their rates
+    ``predicted_mm3_per_mc``, ``measured_mm3_per_mc`` (over the summed interval lengths).
+    """
+    totals: dict = {}
+    for r in rows:
+        length = r["interval_end_mc"] - r["interval_start_mc"]
+        r["rate_mm3_per_mc"] = r["predicted_mm3"] / length
+        r["rate_mg_per_mc"] = r["rate_mm3_per_mc"] * density_mg_per_mm3
+        t = totals.setdefault(r["surface"], {}).setdefault(
+            r.get("condition", "default"), {"from_mc": r["interval_start_mc"], "to_mc": r["interval_end_mc"],
+                                            "total_mm3": 0.0, "_meas": []})
+        t["from_mc"], t["to_mc"] = min(t["from_mc"], r["interval_start_mc"]), max(t["to_mc"], r["interval_end_mc"])
+        t["total_mm3"] += r["predicted_mm3"]
+        if "volume_mm3" in r:
+            t["_meas"].append((r["interval_start_mc"], r["interval_end_mc"], length, r["predicted_mm3"], r["volume_mm3"]))
+        t["_all_measured"] = t.get("_all_measured", True) and "volume_mm3" in r
+    for by_cond in totals.values():
+        for t in by_cond.values():
+            t["rate_mm3_per_mc"] = t["total_mm3"] / (t["to_mc"] - t["from_mc"])
+            t["rate_mg_per_mc"] = t["rate_mm3_per_mc"] * density_mg_per_mm3
+            meas = t.pop("_meas")
+            t["measured_total_mm3"] = sum(m[4] for m in meas) if t.pop("_all_measured") else None
+            t["measured_range"] = None
+            if meas:
+                length = sum(m[2] for m in meas)
+                pred, vol = sum(m[3] for m in meas), sum(m[4] for m in meas)
+                t["measured_range"] = {"from_mc": min(m[0] for m in meas), "to_mc": max(m[1] for m in meas),
+                                       "predicted_mm3": pred, "measured_mm3": vol,
+                                       "predicted_mm3_per_mc": pred / length, "measured_mm3_per_mc": vol / length}
+    return totals
