@@ -68,3 +68,19 @@ def test_version_and_help_list_every_command():
     text = tk("--help").stdout
     for cmd in ("mesh", "simulate", "identify-k", "predict", "diagnose", "synth", "calibrate", "config"):
         assert cmd in text
+
+
+def test_design_files_show_every_key_with_its_default():
+    """configs/designs/*.toml list every schema key: as a value, or commented with its default."""
+    import tomllib
+
+    from tkrwear_cli.config.describe import with_commented_defaults
+
+    for f in sorted((ROOT / "configs/designs").glob("*.toml")):
+        text = f.read_text()
+        given = tomllib.loads(text)
+        assert with_commented_defaults(text, KneeRunConfig) == text, f"{f.name}: run scripts/design_defaults.py"
+        for r in keys(KneeRunConfig):
+            leaf = r["key"].rpartition(".")[2]
+            assert f"{leaf} =" in text, (f.name, r["key"])
+        KneeRunConfig.model_validate(given)

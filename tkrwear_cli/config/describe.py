@@ -90,3 +90,59 @@ def show(cfg: BaseModel) -> list[dict]:
             node = node.get(p, None) if isinstance(node, dict) else None
         out.append({**r, "value": node})
     return out
+
+
+def _toml_value(v) -> str | None:
+    if v is None or v == "(required)":
+        return None
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return f'"{v}"'
+    if isinstance(v, (list, tuple)):
+        items = [_toml_value(x) for x in v]
+        return "[" + ", ".join(i for i in items if i is not None) + "]"
+    if isinstance(v, dict):
+        return "{}" if not v else None
+    return None
+
+
+def defaults_toml(model: type[BaseModel], given: dict) -> str:
+    """The sections and keys of ``model`` that a TOML file (parsed as ``given``) leaves out, as
+    commented TOML with their defaults: ``# key = default  # unit, range: description``.
+
+    Keys without a TOML default (unset optionals, tables of tables) are listed as
+    ``# key = ...`` with their description, so that every key the schema accepts appears.
+    """
+    by_section: dict[str, list[dict]] = {}
+    for r in keys(model):
+        sec, _, leaf = r["key"].rpartition(".")
+        node = given
+        for part in r["key"].split("."):
+            node = node.get(part, KeyError) if isinstance(node, dict) else KeyError
+        if node is KeyError:
+            by_section.setdefault(sec, []).append({**r, "leaf": leaf})
+    out = []
+    for sec, rows in sorted(by_section.items(), key=lambda kv: kv[0] != ""):  # top-level keys before any table
+        out.append(f"# [{sec}]" if sec else "# (top level: before the first table)")
+        for r in rows:
+            v = _toml_value(r["default"])
+            note = ", ".join(x for x in (r["unit"], r["range"]) if x)
+            text = f"{note}: {r['description']}" if note and r["description"] else (note or r["description"])
+            out.append(f"# {r['leaf']} = {v if v is not None else '...'}" + (f"  # {text}" if text else ""))
+        out.append("")
+    return "\n".join(out)
+
+
+DEFAULTS_MARKER = "# ---- every other setting, with its default"
+
+
+def with_commented_defaults(text: str, model: type[BaseModel]) -> str:
+    """A design file's text followed by :func:`defaults_toml` of what it leaves out (replacing an older block)."""
+    import tomllib
+
+    head = text.split(DEFAULTS_MARKER)[0].rstrip() + "\n"
+    return (head + "\n" + DEFAULTS_MARKER + " (commented; uncomment to change; `tkrwear config keys` describes "
+            "them; regenerate: python scripts/design_defaults.py) ----\n" + defaults_toml(model, tomllib.loads(head)))

@@ -115,7 +115,9 @@ class TrayDesign(Section):
 
 
 class MeshDesign(Section):
-    level: Literal["low", "medium", "high"] = "medium"
+    level: Literal["low", "medium", "high"] = Field(
+        "medium", description="element size on the contact surfaces when size_contact_mm is not given: "
+        "low 1.397 mm, medium 0.889 mm, high 0.635 mm")
     #: element size on the articular, backside and lock surfaces; default from ``level``
     size_contact_mm: float | None = Field(None, gt=0.1, le=5.0)
     #: element size deep inside the insert = factor x size_contact_mm

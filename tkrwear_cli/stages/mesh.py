@@ -88,8 +88,13 @@ def _mesh_knee(cfg, tmp: Path, progress) -> dict:
     from tkrwear_cli.loading.cycle import gait_cycle, is_scaled
     from tkrwear_cli.loading.gait import plot_waveform, public_points_iso14243_3
 
+    from tkrwear_cli.config.design import MESH_LEVEL_SIZE_MM
+
+    h, h_level = cfg.mesh.size_contact_mm, MESH_LEVEL_SIZE_MM[cfg.mesh.level]
+    size = (f"h = {h:g} mm (mesh.level {cfg.mesh.level})" if h == h_level else
+            f"h = {h:g} mm (mesh.size_contact_mm; mesh.level {cfg.mesh.level} alone would give {h_level:g} mm)")
     progress(f"mesh: building insert '{cfg.name}' ({cfg.lock.kind} lock, interference "
-             f"{cfg.lock.interference_mm} mm), level {cfg.mesh.level}, h = {cfg.mesh.size_contact_mm} mm")
+             f"{cfg.lock.interference_mm} mm), {size}")
     if cfg.cad is not None and cfg.cad.insert_step:
         from tkrwear_cli.geometry.knee import build_insert_from_step
 
