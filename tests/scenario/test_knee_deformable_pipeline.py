@@ -16,7 +16,7 @@ def test_deformable_knee_gait_through_the_cli(tmp_path):
     tk("mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", r, "--set", "mesh.size_contact_mm=2.5",
        "--set", "gait.n_frames=12", "--set", "gait.max_preconditioning_cycles=2")
     # a Newton budget too small for the first frame (16 iterations; the seating needs 8): the run stops,
-    # naming the frame, and keeps the seated state; mid-cycle resumption: tests/test_knee_gait.py
+    # naming the frame, and keeps the seated state; mid-cycle resumption: tests/unit/test_knee_gait.py
     stop = tk("simulate", "--run", r, "--set", "solver.max_newton_iterations=12", "--set", "solver.max_cutbacks=0",
               ok=False)
     assert stop.returncode == 2 and "did not converge" in stop.stderr and "rerun" in stop.stderr, stop.stderr

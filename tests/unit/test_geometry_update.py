@@ -23,7 +23,7 @@ from tkrwear_cli.wear.geometry_update import (check_no_inversion, depth_volume_m
                                               tet_volume_ratio, volume_lost_mm3, worn_mesh,
                                               write_stl, write_worn_msh)
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 L, W, H = 10.0, 8.0, 4.0  # box (mm)
 TOP, BOTTOM, SIDE = 1, 2, 3  # physical tags written by _box
 

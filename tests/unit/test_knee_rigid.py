@@ -26,7 +26,7 @@ from tkrwear_cli.wear.frames import SurfaceFrames
 
 from conftest import amk_config, insert_mesh
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FIELD_KEYS = ("node_ids", "points_mm", "triangles", "nodal_area_mm2", "step_load_n", "pressure_mpa",
               "slip_mm", "shear_traction_mpa", "displacement_mm", "gap_mm")
 

@@ -10,7 +10,7 @@ from tkrwear_cli.contact.rigid_body import (PRESSURE_MODELS, make_pressure_model
                                             solve_rigid_body, table4_from_csv)
 from tkrwear_cli.errors import TkrwearError
 
-DATA = Path(__file__).resolve().parents[1] / "data" / "pressure_overclosure_rigid_body.csv"
+DATA = Path(__file__).resolve().parents[2] / "data" / "pressure_overclosure_rigid_body.csv"
 K_EF = (1 - 0.46) * 680.0 / ((1 + 0.46) * (1 - 2 * 0.46))   # eq. (1) modulus, MPa
 
 

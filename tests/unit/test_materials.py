@@ -13,7 +13,7 @@ from tkrwear_cli.materials.tensors import mandel, unmandel, von_mises
 from tkrwear_cli.materials.viscoelastic import (Viscoelastic, fit_prony, prony_fit_error,
                                                 waldman_bryant_modulus_mpa)
 
-DATA = Path(__file__).resolve().parents[1] / "data" / "pe_materials.csv"
+DATA = Path(__file__).resolve().parents[2] / "data" / "pe_materials.csv"
 RNG = np.random.default_rng(20240601)
 TABLE3_P = np.array([0.0, 0.03, 0.11, 0.55, 0.98, 1.09, 1.34])
 TABLE3_S = np.array([12.1, 21.4, 23.8, 44.0, 92.4, 135.0, 515.0])

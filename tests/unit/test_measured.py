@@ -9,7 +9,7 @@ from tkrwear_cli.errors import TkrwearError
 from tkrwear_cli.io.measured import read_measured, write_measured
 from tkrwear_cli.loop.predictions import join, read_predictions, steady_predictions, surface_coupling, write_predictions
 
-AMK = Path(__file__).resolve().parents[1] / "data" / "knee_simulator_amk_interval_wear.csv"
+AMK = Path(__file__).resolve().parents[2] / "data" / "knee_simulator_amk_interval_wear.csv"
 HEADER = "surface,implant,interval_start_mc,interval_end_mc,volume_mm3\n"
 
 

@@ -21,7 +21,7 @@ from tkrwear_cli.loop.report import write_report
 from tkrwear_cli.loop.stats import replicate_loglik
 from tkrwear_cli.loop.synthesize import synthesize, synthetic_base
 
-AMK = Path(__file__).resolve().parents[1] / "data" / "knee_simulator_amk_interval_wear.csv"
+AMK = Path(__file__).resolve().parents[2] / "data" / "knee_simulator_amk_interval_wear.csv"
 INTERVALS = [(0.5 * i, 0.5 * i + 0.5) for i in range(6)]
 VOLUMES = {"articular": 8.0, "backside": 2.0}
 SEEDS = range(10)

@@ -27,7 +27,7 @@ from tkrwear_cli.contact.rigid_parts import (
 )
 from tkrwear_cli.geometry.tags import SurfaceTag, VolumeTag
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DESIGNS = ROOT / "configs" / "designs"
 
 
