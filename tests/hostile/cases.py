@@ -165,7 +165,7 @@ CASES = [
     ("cfg_max_tets_too_small", lambda c: mesh(c, c.block("refine_radius_mm = 4.0", "refine_radius_mm = 4.0\nmax_tetrahedra = 10")),
      ["mesh.max_tetrahedra"]),
     ("cfg_binary", lambda c: mesh(c, c.file("cfg.toml", BINARY)), ["cfg.toml", "not a text file"]),
-    ("cfg_is_a_directory", lambda c: mesh(c, c.tmp), ["config file not found"]),
+    ("cfg_is_a_directory", lambda c: mesh(c, c.tmp), ["file not found", "a TOML config"]),
     ("cfg_missing", lambda c: mesh(c, c.tmp / "nope.toml"), ["nope.toml", "not found"]),
     ("cfg_size_guard_block", lambda c: mesh(c, HERTZ, "mesh.size_contact_mm=1e-3"),
      ["hertz_block.toml", "mesh.max_tetrahedra = 1000000", "estimated", "--allow-large"]),

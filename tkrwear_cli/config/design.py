@@ -18,14 +18,12 @@ tray-insert interface, the insert backside is the plane z = 0.
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from tkrwear_cli.config.base import Section, format_validation_error
-from tkrwear_cli.errors import TkrwearError
 
 #: Table 1 of the seed thesis (approximate element size on the contact surfaces, mm).
 MESH_LEVEL_SIZE_MM = {"low": 1.397, "medium": 0.889, "high": 0.635}
@@ -373,11 +371,10 @@ class KneeDesign(Section):
 
 def load_design(path: str | Path) -> KneeDesign:
     """Read and validate a design TOML; errors become a one-line :class:`TkrwearError`."""
+    from tkrwear_cli.config.load import read_toml
+
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise TkrwearError(f"{path}: cannot read design: {exc}") from None
+    data = read_toml(path)
     data.pop("kind", None)
     try:
         return KneeDesign.model_validate(data)

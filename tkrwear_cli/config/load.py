@@ -11,6 +11,7 @@ from pydantic import ValidationError
 
 from tkrwear_cli.config.schema import RunConfig, format_validation_error
 from tkrwear_cli.errors import TkrwearError
+from tkrwear_cli.userfiles import read_user_text
 
 
 def parse_override(item: str) -> tuple[list[str], object]:
@@ -43,15 +44,9 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
 
 
 def read_toml(path: str | Path) -> dict:
+    """The table of a TOML file the user named (one line on a missing, binary or invalid file)."""
     path = Path(path)
-    if not path.is_file():
-        raise TkrwearError(f"{path}: config file not found")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as e:
-        raise TkrwearError(f"{path}: not a text file (byte {e.start} is not UTF-8); expected a TOML config") from None
-    except OSError as e:
-        raise TkrwearError(f"{path}: cannot be read ({e.strerror}); expected a readable TOML config") from None
+    text = read_user_text(path, "a TOML config")
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from tkrwear_cli.errors import TkrwearError
+from tkrwear_cli.userfiles import read_user_text
 from tkrwear_cli.io.atomic import write_text
 
 SURFACES = ("articular", "backside")
@@ -119,17 +120,8 @@ def read_commented_csv(path: str | os.PathLike) -> tuple[list[str], list[str], l
         Data rows keyed by column name, with the 1-based line number in the file.
     """
     path = Path(path)
-    if not path.is_file():
-        raise TkrwearError(f"{path}: file not found; expected a CSV file")
     comments, lines = [], []
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as e:
-        raise TkrwearError(f"{path}: not a text file (byte {e.start} is not UTF-8); expected a CSV file") from None
-    except OSError as e:
-        raise TkrwearError(f"{path}: cannot be read ({e.strerror}); expected a readable CSV file") from None
-    if "\x00" in text:
-        raise TkrwearError(f"{path}: holds NUL bytes (a binary file); expected a CSV file")
+    text = read_user_text(path, "a CSV file")
     for lineno, line in enumerate(text.splitlines(keepends=True), start=1):
         s = line.strip()
         if not s:

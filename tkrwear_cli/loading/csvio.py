@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from tkrwear_cli.errors import TkrwearError
+from tkrwear_cli.userfiles import read_user_text
 from tkrwear_cli.loading.waveform import CONTROL_CHANNELS, CYCLE_PERCENT, Waveform
 
 PERCENT_COLUMN = "percent_cycle"
@@ -41,10 +42,7 @@ def read_table(path: str | Path) -> dict[str, np.ndarray]:
     """
     path = Path(path)
     name = path.name
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise TkrwearError(f"{name}: cannot be read ({exc.__class__.__name__}); expected a readable UTF-8 CSV file") from None
+    text = read_user_text(path, "a UTF-8 waveform CSV file")
     lines = [(i + 1, ln.strip()) for i, ln in enumerate(text.splitlines())]
     lines = [(no, ln) for no, ln in lines if ln and not ln.startswith("#")]
     if not lines:
