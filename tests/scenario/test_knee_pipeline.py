@@ -185,3 +185,34 @@ def test_identify_k_stopped_mid_chain_resumes_there_with_the_same_k(run, tmp_pat
     assert any("resumed after 1 Mc" in m for m in map(str, said)), said
     assert [r["k_mm3_per_nm"] for r in again] == [r["k_mm3_per_nm"] for r in whole]
     assert len(again) == 3 and not (run / PARTIAL).exists()
+
+
+def test_predict_killed_with_sigkill_resumes_from_its_last_completed_update(run):
+    """kill -9 of `tkrwear predict` once its first update is saved: the rerun resumes there (the
+    restart file is written by rename, so a kill cannot leave it half-written) and gives the
+    intervals of an uninterrupted run."""
+    import signal
+    import subprocess
+    import time
+
+    from conftest import TKRWEAR, env_for_subprocess
+    from tkrwear_cli.stages.predict import PARTIAL
+
+    sets = [a for s in ('wear.law="archard"', "wear.params.archard.k_mm3_per_nm=1e-7", "wear.total_mc=1.5",
+                        "wear.update_mc=0.5", "wear.creep=false") for a in ("--set", s)]
+    tk("predict", "--run", run, *sets)
+    whole = json.loads((run / "predict/summary.json").read_text())["intervals"]
+    proc = subprocess.Popen([TKRWEAR, "predict", "--run", str(run), *sets], env=env_for_subprocess(),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ck = run / PARTIAL / "default" / "loop.pkl"
+    t0 = time.time()
+    while not ck.is_file() and proc.poll() is None and time.time() - t0 < 300:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL, "predict finished before it could be killed"
+    res = tk("predict", "--run", run, *sets)
+    assert "resumed after 0.5 Mc" in res.stdout or "resumed after 1 Mc" in res.stdout, res.stdout[-2000:]
+    again = json.loads((run / "predict/summary.json").read_text())["intervals"]
+    assert [r["predicted_mm3"] for r in again] == pytest.approx([r["predicted_mm3"] for r in whole], rel=1e-12)
+    assert not (run / PARTIAL).exists() and not list(run.glob(".predict.tmp*"))
