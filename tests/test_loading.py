@@ -234,7 +234,7 @@ def test_restraint_force():
     gap = SoftTissueRestraint(20.0, 300.0, ap_free_mm=2.5, ie_free_deg=6.0)
     assert restraint_force(2.0, 5.0, gap) == (0.0, 0.0)
     assert restraint_force(3.5, -8.0, gap) == (-20.0, 600.0)
-    assert set(RESTRAINTS) == {"iso14243_1_2009", "iso14243_1_2002"}
+    assert set(RESTRAINTS) == {"iso14243_1_2009", "iso14243_1_2009_gaps", "iso14243_1_2002"}
     assert all("assumption" in x.source for x in RESTRAINTS.values())
     with pytest.raises(TkrwearError, match="ap_stiffness_n_per_mm"):
         SoftTissueRestraint(-1.0, 300.0)

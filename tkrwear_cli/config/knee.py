@@ -14,6 +14,7 @@ from pydantic import Field, model_validator
 from tkrwear_cli.config.design import KneeDesign
 from tkrwear_cli.config.base import Section
 from tkrwear_cli.config.schema import SolverSection
+from tkrwear_cli.loading.iso14243 import DEFAULT_RESTRAINT_NAME, RESTRAINTS
 
 #: sections of a knee config that define the mesh
 KNEE_MESH_SECTIONS = ("insert", "femur", "lock", "tray", "mesh", "name", "cad")
@@ -49,6 +50,9 @@ class GaitSection(Section):
     axial_force_scale: float = Field(1.0, gt=0, le=3, description="test condition: axial force x factor")
     ie_rotation_scale: float = Field(1.0, ge=0, le=5, description="test condition: IE rotation x factor")
     ap_displacement_scale: float = Field(1.0, ge=0, le=5, description="test condition: AP displacement x factor")
+    restraint: Literal[tuple(RESTRAINTS)] = Field(  # type: ignore[valid-type]
+        DEFAULT_RESTRAINT_NAME, description="force control (iso14243_1) only: the soft-tissue restraint preset "
+        "(AP and IE springs; every preset's values are assumptions, docs/loading.md)")
 
 
 class KneeContactSection(Section):

@@ -328,7 +328,7 @@ class KneeRigidModel:
                 a, fa, step = b, fb, 2.0 * step
                 if step > 100.0:
                     raise ConvergenceError("knee rigid: cannot bracket the femur's vertical offset")
-            dz = _regula_falsi(lambda z: fz(z, vv), a, fa, b, fb, ftol, 1e-15)
+            dz = regula_falsi(lambda z: fz(z, vv), a, fa, b, fb, ftol, 1e-15)
             cache["dz"] = dz
             return dz, exact(dz, vv)[0]
 
@@ -357,13 +357,13 @@ class KneeRigidModel:
             if np.sign(mb) != np.sign(ma):
                 break
             a, ma, step = b, mb, 2.0 * step
-        vv = _regula_falsi(my, a, ma, b, mb, mtol, 1e-16)
+        vv = regula_falsi(my, a, ma, b, mb, mtol, 1e-16)
         if vv not in last:
             my(vv)
         return last[vv], vv
 
 
-def _regula_falsi(fun, a, fa, b, fb, ftol, xtol, maxiter=400):
+def regula_falsi(fun, a, fa, b, fb, ftol, xtol, maxiter=400):
     """Root of ``fun`` in the bracket [a, b] (fa, fb of opposite signs): Illinois regula falsi
     with a bisection safeguard, stopped at |f| <= ftol or a bracket narrower than xtol
     (relative to max(1, |x|)); returns the end with the smaller |f| in the latter case."""
@@ -424,15 +424,9 @@ class KneeRigidResult:
         return json.dumps(self.meta)
 
 
-def _waveform(cfg: KneeRunConfig, n_frames: int):
-    from tkrwear_cli.loading.cycle import gait_cycle, require_displacement_control
-
-    require_displacement_control(cfg.gait, "the rigid-body fast path")
-    return gait_cycle(cfg.gait, n_frames)
-
-
 def simulate_knee_rigid(cfg: KneeRunConfig, msh_path, n_frames: int | None = None,
-                        progress: Callable[[str], None] | None = None) -> KneeRigidResult:
+                        progress: Callable[[str], None] | None = None,
+                        restraint=None) -> KneeRigidResult:
     """Rigid-body contact fields of one gait cycle on the insert's articular surface.
 
     Parameters
@@ -441,11 +435,18 @@ def simulate_knee_rigid(cfg: KneeRunConfig, msh_path, n_frames: int | None = Non
     msh_path : the insert mesh written by :func:`tkrwear_cli.geometry.knee.build_insert`
     n_frames : frames per cycle (default ``cfg.gait.n_frames``)
     progress : optional callable receiving one line per frame
+    restraint : force control only: a :class:`~tkrwear_cli.loading.iso14243.SoftTissueRestraint`
+        replacing the preset ``cfg.gait.restraint``
 
     Returns
     -------
     KneeRigidResult
+        Under force control (``gait.waveform = "iso14243_1"``) the AP displacement and IE rotation
+        of each frame are found by equilibrium (:mod:`tkrwear_cli.contact.knee_force`).
     """
+    from tkrwear_cli.contact.knee_force import ForceControl, balance_row, control_meta, frame_loads, frame_row
+    from tkrwear_cli.loading.cycle import gait_cycle, gait_restraint
+
     t_all = time.perf_counter()
     if not cfg.material.is_rigid:
         raise TkrwearError(f"material.name: '{cfg.material.name}' is deformable; the rigid-body fast path "
@@ -453,72 +454,56 @@ def simulate_knee_rigid(cfg: KneeRunConfig, msh_path, n_frames: int | None = Non
     F = int(cfg.gait.n_frames if n_frames is None else n_frames)
     if F < 4:
         raise TkrwearError(f"n_frames: {F}; expected at least 4 frames per cycle")
-    wf = _waveform(cfg, F)
+    wf = gait_cycle(cfg.gait, F)
+    force = wf.control == "force"
+    if force and restraint is None:
+        restraint = gait_restraint(cfg.gait)
     law = make_pressure_model(cfg.material.name)
     surf = read_articular_surface(msh_path)
     x_load = cfg.gait.axial_offset_medial_fraction * cfg.tray.tray_ml_width_mm
     model = KneeRigidModel(cfg, surf, law, x_load)
     ch = wf.channels
     flex, load = ch["flexion_deg"], ch["axial_force_n"]
-    ap, ie = ch["ap_displacement_mm"], ch["ie_rotation_deg"]
-    mu = float(cfg.contact.friction_coefficient)
-    n = surf.n_nodes
-    s2 = cfg.femur.condyle_spacing_mm / 2.0
-    ref_pts = np.array([[s2, model.axis[1], model.axis[2]], [-s2, model.axis[1], model.axis[2]]])
+    mu, eps = float(cfg.contact.friction_coefficient), float(cfg.contact.slip_regularisation_mm)
 
-    P = np.zeros((F, n))
-    G = np.zeros((F, n))
-    poses: list[FemurPose] = []
-    rows: list[dict] = []
-    pose = FemurPose()
-    for f in range(F):
-        t0 = time.perf_counter()
-        e0 = model.n_eval
-        guess = FemurPose(float(flex[f]), float(ap[f]), float(ie[f]), pose.dz_mm, pose.vv_rad)
-        pose, st = model.solve_frame(guess, float(load[f]))
-        poses.append(pose)
-        P[f], G[f] = st.pressure_mpa, st.gap_mm
-        A = surf.nodal_area_mm2
-        c = st.pressure_mpa > 0.0
-        area = float(A[c].sum())
-        fz_i = st.pressure_mpa * A * surf.normals[:, 2]
-        fz = float(fz_i.sum())
-        # vertical offsets of the condyle reference points caused by (dz, vv)
-        R1, t1 = pose.transform(model.axis)
-        R0, t0_ = pose.with_unknowns(0.0, 0.0).transform(model.axis)
-        off = (ref_pts @ R1.T + t1 - (ref_pts @ R0.T + t0_))[:, 2]
-        row = {
-            "frame": f, "percent": float(wf.percent_cycle[f]), "flexion_deg": float(flex[f]),
-            "ap_displacement_mm": float(ap[f]), "ie_rotation_deg": float(ie[f]),
-            "axial_force_n": float(load[f]), "reaction_force_n": fz,
-            "ml_force_n": float(st.force_n[0]), "ap_force_n": float(st.force_n[1]),
-            "moment_residual_nmm": float(st.moment_nmm),
-            "femur_dz_mm": pose.dz_mm, "femur_varus_valgus_deg": math.degrees(pose.vv_rad),
-            "medial_condyle_offset_mm": float(off[0]), "lateral_condyle_offset_mm": float(off[1]),
-            "max_pressure_mpa": float(st.pressure_mpa.max()),
-            "mean_pressure_mpa": float(np.sum(st.pressure_mpa[c] * A[c]) / area) if area else 0.0,
-            "contact_area_mm2": area,
-            "contact_area_medial_mm2": float(A[c & st.medial].sum()),
-            "medial_share": float(fz_i[st.medial].sum() / fz) if fz > 0 else float("nan"),
-            "max_overclosure_mm": float(st.overclosure_mm.max()),
-            "evaluations": model.n_eval - e0, "wall_s": time.perf_counter() - t0,
-        }
-        rows.append(row)
+    def say(f, pose, st):
         if progress is not None:
-            progress(f"  frame {f:3d} ({row['percent']:5.1f} %) W {row['axial_force_n']:7.1f} N "
-                     f"p_max {row['max_pressure_mpa']:6.2f} MPa area {area:7.2f} mm^2 "
-                     f"medial {row['medial_share']:.3f}")
+            progress(f"  frame {f:3d} ({wf.percent_cycle[f]:5.1f} %) W {load[f]:7.1f} N "
+                     f"p_max {st.pressure_mpa.max():6.2f} MPa AP {pose.ap_mm:6.2f} mm IE {pose.ie_deg:6.2f} deg")
 
-    S = np.zeros((F, n, 3))
-    for f in range(F):
-        S[f] = slip_increment(poses[f - 1], poses[f], surf.points_mm, surf.normals, model.axis)
-    T = shear_traction(P, S, mu, float(cfg.contact.slip_regularisation_mm))
+    passes = 1
+    if force:
+        fc = ForceControl(model, wf, restraint, mu, eps)
+        poses, states, stats, passes = fc.solve_cycle(progress=say)
+    else:
+        poses, states, stats = [], [], []
+        pose = FemurPose()
+        for f in range(F):
+            t0, e0 = time.perf_counter(), model.n_eval
+            guess = FemurPose(float(flex[f]), float(ch["ap_displacement_mm"][f]), float(ch["ie_rotation_deg"][f]),
+                              pose.dz_mm, pose.vv_rad)
+            pose, st = model.solve_frame(guess, float(load[f]))
+            poses.append(pose)
+            states.append(st)
+            stats.append((model.n_eval - e0, time.perf_counter() - t0))
+            say(f, pose, st)
+    P = np.array([st.pressure_mpa for st in states])
+    G = np.array([st.gap_mm for st in states])
+    S = np.array([slip_increment(poses[f - 1], poses[f], surf.points_mm, surf.normals, model.axis)
+                  for f in range(F)])
+    T = shear_traction(P, S, mu, eps)
+    rows = [frame_row(model, wf, f, poses[f], states[f], *stats[f]) for f in range(F)]
+    for f, lo in enumerate(frame_loads(surf, poses, P, T)):
+        rows[f].update(balance_row(lo, poses[f], ch["ap_force_n"][f] if force else None,
+                                   ch["ie_torque_nmm"][f] if force else None, restraint))
+        if force:
+            rows[f]["inner_solves"] = rows[f].pop("evaluations")
 
     fields = {
         "node_ids": surf.node_ids, "points_mm": surf.points_mm, "triangles": surf.triangles,
         "nodal_area_mm2": surf.nodal_area_mm2, "step_load_n": np.asarray(load, float).copy(),
         "pressure_mpa": P, "gap_mm": G, "slip_mm": S, "shear_traction_mpa": T,
-        "displacement_mm": np.zeros((F, n, 3)),
+        "displacement_mm": np.zeros((F, surf.n_nodes, 3)),
         "frame_percent": np.asarray(wf.percent_cycle, float).copy(),
         "axial_force_n": np.asarray(load, float).copy(),
     }
@@ -537,6 +522,7 @@ def simulate_knee_rigid(cfg: KneeRunConfig, msh_path, n_frames: int | None = Non
         "load_offset_x_mm": x_load,
         "friction_coefficient": mu,
         "first_contact_ramp_mm": FIRST_CONTACT_RAMP_MM if model.p_step > 0 else 0.0,
+        **control_meta(wf, rows, restraint, passes),
     }
     return KneeRigidResult(fields=fields, rows=rows, wall_s=time.perf_counter() - t_all, meta=meta,
                            poses=tuple(poses))

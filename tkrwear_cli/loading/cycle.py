@@ -5,14 +5,16 @@
 ``gait.csv_path`` (read with the channels of that waveform's control mode and resampled to
 ``gait.n_frames``), then the test-condition factors ``gait.axial_force_scale``,
 ``gait.ie_rotation_scale`` and ``gait.ap_displacement_scale``. Under force control the IE and AP
-factors have no channel to act on and are refused.
+factors have no channel to act on and are refused; ``gait_restraint(gait)`` gives the soft-tissue
+restraint preset ``gait.restraint`` of a force-controlled gait, and a non-default ``gait.restraint``
+under displacement control (where no spring acts) is refused.
 """
 
 from __future__ import annotations
 
 from tkrwear_cli.errors import TkrwearError
 from tkrwear_cli.loading.csvio import read_waveform_csv
-from tkrwear_cli.loading.iso14243 import WAVEFORMS
+from tkrwear_cli.loading.iso14243 import DEFAULT_RESTRAINT_NAME, RESTRAINTS, WAVEFORMS, SoftTissueRestraint
 from tkrwear_cli.loading.waveform import Waveform, resample, scaled
 
 #: control mode of each built-in waveform (the CSV of ``gait.csv_path`` is read with its channels)
@@ -27,12 +29,27 @@ def gait_cycle(gait, n_frames: int | None = None) -> Waveform:
     factors = {"axial_force_n": gait.axial_force_scale}
     if control == "displacement":
         factors.update(ie_rotation_deg=gait.ie_rotation_scale, ap_displacement_mm=gait.ap_displacement_scale)
+        name = getattr(gait, "restraint", DEFAULT_RESTRAINT_NAME)
+        if name != DEFAULT_RESTRAINT_NAME:
+            raise TkrwearError(f"gait.restraint = {name!r}: {gait.waveform} is displacement controlled, no soft-tissue "
+                               f"restraint acts; expected the default {DEFAULT_RESTRAINT_NAME!r} (or gait.waveform = "
+                               f"'iso14243_1')")
     else:
         for key in ("ie_rotation_scale", "ap_displacement_scale"):
             if getattr(gait, key) != 1.0:
                 raise TkrwearError(f"gait.{key} = {getattr(gait, key)!r}: {gait.waveform} is force controlled, "
                                    f"there is no {key.split('_')[0].upper()} displacement channel to scale; expected 1")
     return scaled(wf, factors)
+
+
+def gait_restraint(gait) -> SoftTissueRestraint:
+    """The soft-tissue restraint preset ``gait.restraint`` (force control; values assumed, docs/loading.md)."""
+    return RESTRAINTS[getattr(gait, "restraint", DEFAULT_RESTRAINT_NAME)]
+
+
+def control_of(gait) -> str:
+    """``'displacement'`` or ``'force'``: the control mode of ``gait.waveform`` (and of its CSV)."""
+    return CONTROL_OF[gait.waveform]
 
 
 def require_displacement_control(gait, solver: str) -> None:

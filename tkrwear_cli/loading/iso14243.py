@@ -233,11 +233,21 @@ _RESTRAINT_BASIS = (
     "standard (sold by ISO) or a retrieved source; see docs/loading.md"
 )
 
+_GAP_BASIS = (
+    "assumption: free zones of +-2.5 mm AP and +-6 deg IE recalled from secondary literature on the 2009 "
+    "edition, not verified against the standard or a retrieved source; see docs/loading.md"
+)
+
 RESTRAINTS: dict[str, SoftTissueRestraint] = {
     "iso14243_1_2009": SoftTissueRestraint(9.3, 130.0, source="ISO 14243-1:2009 as recalled; " + _RESTRAINT_BASIS),
+    "iso14243_1_2009_gaps": SoftTissueRestraint(9.3, 130.0, 2.5, 6.0,
+                                                source="ISO 14243-1:2009 as recalled, with free zones; "
+                                                + _RESTRAINT_BASIS + "; " + _GAP_BASIS),
     "iso14243_1_2002": SoftTissueRestraint(30.0, 600.0, source="ISO 14243-1:2002 as recalled; " + _RESTRAINT_BASIS),
 }
-DEFAULT_RESTRAINT = RESTRAINTS["iso14243_1_2009"]
+#: the preset of a config that names none (``gait.restraint``)
+DEFAULT_RESTRAINT_NAME = "iso14243_1_2009"
+DEFAULT_RESTRAINT = RESTRAINTS[DEFAULT_RESTRAINT_NAME]
 
 
 def restraint_force(ap_mm: float | np.ndarray, ie_deg: float | np.ndarray,

@@ -29,7 +29,8 @@ def check_solver_settings(cfg) -> None:
       plane and lock faces, the rigid-body fast path has no tray);
     * ``cad.femur_mesh``: honoured by the rigid-body fast path only (the deformable gait's femur is
       the analytic condyle pair);
-    * a force-controlled ``gait.waveform``: both solvers drive the femur by displacement.
+    * a force-controlled ``gait.waveform`` (ISO 14243-1): honoured by the rigid-body fast path (AP and IE
+      by equilibrium, docs/knee_rigid.md); the deformable gait drives the femur by displacement.
     """
     from tkrwear_cli.loading.cycle import require_displacement_control
 
@@ -41,7 +42,8 @@ def check_solver_settings(cfg) -> None:
     if cad is not None and cad.femur_mesh and not cfg.material.is_rigid:
         raise TkrwearError(f"cad.femur_mesh = {cad.femur_mesh!r}: the deformable knee gait uses the analytic condyles; "
                            f"only the rigid-body fast path (material.name = 'rigid_*') honours a CAD femur")
-    require_displacement_control(cfg.gait, solver)
+    if not cfg.material.is_rigid:
+        require_displacement_control(cfg.gait, solver)
 
 
 def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict | None = None,
