@@ -262,11 +262,12 @@ def test_short_cycle_linear_ef_and_progress(low_mesh):
 
 
 # ---------------------------------------------------------------------------- refusals
-def test_refuses_deformable_material_and_force_control(low_mesh):
+def test_refuses_deformable_material_and_scaled_force_control(low_mesh):
+    """Force control is honoured (tests/test_knee_force.py); its missing displacement channels cannot be scaled."""
     with pytest.raises(TkrwearError, match="material.name"):
         simulate_knee_rigid(_cfg("j2"), low_mesh, n_frames=8)
-    with pytest.raises(TkrwearError, match="gait.waveform"):
-        simulate_knee_rigid(_cfg("rigid_j2rb", waveform="iso14243_1"), low_mesh, n_frames=8)
+    with pytest.raises(TkrwearError, match="gait.ie_rotation_scale"):
+        simulate_knee_rigid(_cfg("rigid_j2rb", waveform="iso14243_1", ie_rotation_scale=2.0), low_mesh, n_frames=8)
 
 
 def test_refuses_mesh_without_articular_tags(tmp_path):

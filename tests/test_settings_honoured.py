@@ -102,11 +102,15 @@ def test_cad_tray_mesh_and_force_control_are_refused(tmp_path):
     _one_line_error(tk("simulate", "--run", r, ok=False), "cad.tray_mesh")
     assert not (r / "simulate").exists()
     for mat in ("rigid_j2rb", "j2"):
-        for extra, needle in (({"cad": {"tray_mesh": str(stl)}}, "cad.tray_mesh"),
-                              ({"gait": {"waveform": "iso14243_1"}}, "force controlled")):
-            cfg = KneeRunConfig.model_validate({"material": {"name": mat}, **extra})
-            with pytest.raises(TkrwearError, match=needle):
-                check_solver_settings(cfg)
+        cfg = KneeRunConfig.model_validate({"material": {"name": mat}, "cad": {"tray_mesh": str(stl)}})
+        with pytest.raises(TkrwearError, match="cad.tray_mesh"):
+            check_solver_settings(cfg)
+    # force control: honoured by the fast path (tests/test_knee_force.py), refused by the deformable gait
+    check_solver_settings(KneeRunConfig.model_validate({"material": {"name": "rigid_j2rb"},
+                                                        "gait": {"waveform": "iso14243_1"}}))
+    with pytest.raises(TkrwearError, match="force controlled"):
+        check_solver_settings(KneeRunConfig.model_validate({"material": {"name": "j2"},
+                                                            "gait": {"waveform": "iso14243_1"}}))
     cfg = KneeRunConfig.model_validate({"material": {"name": "j2"}, "cad": {"femur_mesh": str(stl)}})
     with pytest.raises(TkrwearError, match="only the rigid-body fast path"):
         check_solver_settings(cfg)

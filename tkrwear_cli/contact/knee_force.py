@@ -54,9 +54,12 @@ from tkrwear_cli.errors import ConvergenceError
 from tkrwear_cli.geometry.rotations import rz
 from tkrwear_cli.loading.iso14243 import SoftTissueRestraint, restraint_force
 
-#: equilibrium tolerances: |R_AP| <= AP_RTOL max(W, 1 N), |R_IE| <= IE_RTOL max(W, 1 N) w_tray
-AP_RTOL = 5e-4
-IE_RTOL = 5e-4
+#: equilibrium tolerance as motion: |R_AP| <= KINEMATIC_TOL[0] k_AP, |R_IE| <= KINEMATIC_TOL[1] k_IE with
+#: (k_AP, k_IE) the frame's chord stiffness of contact + restraint (mm, deg)
+KINEMATIC_TOL = np.array([0.005, 0.01])
+#: upper bound of that stiffness beyond the restraint's, per N of axial load (N/mm/N, N mm/deg/N): about
+#: 2-4 times the largest chord stiffness measured on the AMK (0.07 N/mm and 1 N mm/deg per N at 2000 N)
+STIFFNESS_CAP = np.array([0.2, 2.0])
 #: a re-solved frame that moves less than this (mm, deg, mm, rad) repeats the previous pass
 PERIODIC_TOL = 1e-4
 MAX_PASSES = 6
@@ -66,6 +69,9 @@ MAX_STEP = np.array([2.0, 4.0])
 MAX_CHORD = 8
 #: finite-difference step (mm, deg) of the local Newton steps, inside a first-contact riser (1e-5 mm)
 LOCAL_FD_STEP = 1e-7
+#: a frame on a fold of the femur's equilibrium is accepted when its residual is worth at most this AP (mm)
+#: and IE (deg) motion at the chord stiffness (assumption: well below what a simulator resolves or controls)
+FOLD_KINEMATIC_TOL = np.array([0.05, 0.25])
 MAX_SWEEPS = 3
 
 
@@ -150,11 +156,21 @@ class ForceControl:
         self.width = float(model.design.tray.tray_ml_width_mm)
         self.n_solves = 0
         self._jacobian = None  # the last frame's chord Jacobian, the next frame's first guess
+        self.info: dict[int, dict] = {}  # per frame: converged or fold, equivalent errors, tolerances
 
-    def tolerances(self, f: int) -> tuple[float, float]:
-        """(AP tolerance in N, IE tolerance in N mm) of frame ``f``."""
-        scale = max(float(self.load[f]), 1.0)
-        return AP_RTOL * scale, IE_RTOL * scale * self.width
+    def tolerances(self, f: int, J: np.ndarray | None) -> np.ndarray:
+        """(AP tolerance in N, IE tolerance in N mm) of frame ``f``: ``KINEMATIC_TOL`` times the stiffness
+        ``-diag(J)`` (``J`` None: the smallest stiffness of :meth:`min_slope`)."""
+        return KINEMATIC_TOL * self.stiffness(f, J)
+
+    def stiffness(self, f: int, J: np.ndarray | None) -> np.ndarray:
+        """(AP N/mm, IE N mm/deg) stiffness of frame ``f`` for the tolerances: ``-diag(J)`` bounded below by
+        :meth:`min_slope` and above by the restraint plus ``STIFFNESS_CAP`` per N of axial load (a chord over
+        a first-contact riser can be far steeper than the contact)."""
+        lo = np.array(self.min_slope(f))
+        hi = np.array([self.restraint.ap_stiffness_n_per_mm, self.restraint.ie_stiffness_nmm_per_deg]) \
+            + STIFFNESS_CAP * max(float(self.load[f]), 0.0)
+        return lo if J is None else np.clip(-np.diag(J), lo, np.maximum(hi, lo))
 
     def residual(self, f: int, prev: FemurPose, pose: FemurPose, st) -> np.ndarray:
         """``(R_AP, R_IE)`` of frame ``f`` at the solved ``pose`` (state ``st``) after ``prev``."""
@@ -181,7 +197,8 @@ class ForceControl:
             No point within the tolerances after ``MAX_SWEEPS`` sweeps.
         """
         W, flex = float(self.load[f]), float(self.flex[f])
-        tol = np.array(self.tolerances(f))
+        J = self._jacobian
+        tol = self.tolerances(f, J)
         n0 = self.n_solves
         seen: dict = {}
 
@@ -199,8 +216,13 @@ class ForceControl:
         def done(x):
             return bool(np.all(np.abs(R(x)) <= tol))
 
-        def result(x):
+        def result(x, fold=False):
             r, pose, st = seen[(float(x[0]), float(x[1]))]
+            k = self.stiffness(f, J)
+            self.info[f] = {"equilibrium": "fold" if fold else "converged", "ap_stiffness_n_per_mm": float(k[0]),
+                            "ie_stiffness_nmm_per_deg": float(k[1]), "ap_equivalent_error_mm": float(r[0] / k[0]),
+                            "ie_equivalent_error_deg": float(r[1] / k[1]), "ap_force_tolerance_n": float(tol[0]),
+                            "ie_torque_tolerance_nmm": float(tol[1])}
             return pose, st, self.n_solves - n0
 
         x = np.array([guess.ap_mm, guess.ie_deg], float)
@@ -209,6 +231,7 @@ class ForceControl:
         r = R(x)
         fresh = self._jacobian is None
         J = self._fd_jacobian(R, x, r, f) if fresh else self._jacobian
+        self._jacobian, tol = J, self.tolerances(f, J)
         for _ in range(2 * MAX_CHORD):
             x_new = x + np.clip(np.linalg.solve(J, -r), -MAX_STEP, MAX_STEP)
             if done(x_new):
@@ -219,6 +242,7 @@ class ForceControl:
                 if fresh:
                     break
                 J, fresh = self._fd_jacobian(R, x, r, f), True  # the last frame's chord no longer fits
+                self._jacobian, tol = J, self.tolerances(f, J)
                 continue
             x, r = x_new, r_new
         self._jacobian = J
@@ -246,10 +270,16 @@ class ForceControl:
                 if np.max(np.abs(R(x_new)) / tol) >= np.max(np.abs(r) / tol):
                     break
                 x = x_new
-        r = R(x)
+        # a fold of the femur's equilibrium (R jumps across zero): the best point, if its residual is
+        # worth at most FOLD_KINEMATIC_TOL of AP and IE motion at the chord stiffness
+        best = min(seen, key=lambda k: float(np.max(np.abs(seen[k][0]) / tol)))
+        r = seen[best][0]
+        if np.all(np.abs(r) <= FOLD_KINEMATIC_TOL * self.stiffness(f, J)):
+            return result(np.array(best), fold=True)
         raise ConvergenceError(
             f"knee rigid, force control: frame {f} not in AP/IE equilibrium after {MAX_SWEEPS} sweeps (residual "
-            f"{r[0]:.3g} N, {r[1]:.3g} N mm); expected <= {tol[0]:.2g} N, {tol[1]:.2g} N mm")
+            f"{r[0]:.3g} N, {r[1]:.3g} N mm); expected <= {tol[0]:.2g} N, {tol[1]:.2g} N mm, or on a fold of the "
+            f"femur's equilibrium worth <= {FOLD_KINEMATIC_TOL[0]} mm / {FOLD_KINEMATIC_TOL[1]} deg")
 
     def _fd_jacobian(self, R, x: np.ndarray, r: np.ndarray, f: int) -> np.ndarray:
         """Chord Jacobian of ``R`` at ``x`` over ``FD_STEP``, with restoring diagonal and positive determinant
@@ -375,6 +405,9 @@ def control_meta(wf, rows: list[dict], restraint, passes: int) -> dict:
     return {**meta, "restraint": asdict(restraint), "force_control_passes": passes,
             "max_ap_force_residual_n": max(abs(r["ap_force_residual_n"]) for r in rows),
             "max_ie_torque_residual_nmm": max(abs(r["ie_torque_residual_nmm"]) for r in rows),
+            "frames_on_fold": sum(r["equilibrium"] == "fold" for r in rows),
+            "max_ap_equivalent_error_mm": max(abs(r["ap_equivalent_error_mm"]) for r in rows),
+            "max_ie_equivalent_error_deg": max(abs(r["ie_equivalent_error_deg"]) for r in rows),
             "force_control_note": "AP displacement and IE rotation found per frame by equilibrium of the applied AP "
                                   "force and IE torque, the soft-tissue restraint and the contact (friction included; "
                                   "docs/knee_rigid.md); the restraint values are assumptions (docs/loading.md)"}

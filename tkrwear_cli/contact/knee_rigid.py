@@ -498,6 +498,7 @@ def simulate_knee_rigid(cfg: KneeRunConfig, msh_path, n_frames: int | None = Non
                                    ch["ie_torque_nmm"][f] if force else None, restraint))
         if force:
             rows[f]["inner_solves"] = rows[f].pop("evaluations")
+            rows[f].update(fc.info[f])
 
     fields = {
         "node_ids": surf.node_ids, "points_mm": surf.points_mm, "triangles": surf.triangles,

@@ -71,6 +71,8 @@ def knee_simulate_plots(fields: dict, frames: list[dict], folder: Path) -> list[
         fig.savefig(folder / "cumulative_backside_micromotion.png", dpi=110)
         plt.close(fig)
         out.append("cumulative_backside_micromotion.png")
+    if frames and "applied_ap_force_n" in frames[0]:
+        out.append(knee_kinematics_plot(frames, folder))
     for surface, f in fields.items():
         p = np.asarray(f["pressure_mpa"])
         pts, tri = np.asarray(f["points_mm"]), np.asarray(f["triangles"])
@@ -87,6 +89,41 @@ def knee_simulate_plots(fields: dict, frames: list[dict], folder: Path) -> list[
         plt.close(fig)
         out.append(name)
     return out
+
+
+def knee_kinematics_plot(frames: list[dict], folder: Path, name: str = "kinematics.png") -> str:
+    """Force control: AP displacement and IE rotation over the cycle beside the ISO 14243-3 displacements,
+    and the AP force / IE torque balance (applied, restraint, contact with its friction part)."""
+    from tkrwear_cli.loading.gait import iso14243_3
+
+    plt = _plt()
+    pct = np.array([f["percent"] for f in frames], dtype=float)
+    ref = iso14243_3(100).at(np.linspace(0.0, 100.0, 201))
+    fine = np.linspace(0.0, 100.0, 201)
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    for ax, key, ref_key, lab in ((axes[0, 0], "ap_displacement_mm", "ap_displacement_mm", "AP displacement (mm)"),
+                                  (axes[0, 1], "ie_rotation_deg", "ie_rotation_deg", "IE rotation (deg)")):
+        ax.plot(pct, [f[key] for f in frames], "o-", ms=3, label="ISO 14243-1 force control (solved)")
+        ax.plot(fine, ref[ref_key], "k--", label="ISO 14243-3 displacement (input)")
+        ax.set_ylabel(lab)
+        ax.legend(fontsize=8)
+    for ax, keys, lab in ((axes[1, 0], ("applied_ap_force_n", "restraint_ap_force_n", "tray_contact_ap_force_n",
+                                        "tray_friction_ap_force_n"), "AP force on the tray (N)"),
+                          (axes[1, 1], ("applied_ie_torque_nmm", "restraint_ie_torque_nmm", "tray_contact_ie_torque_nmm",
+                                        "tray_friction_ie_torque_nmm"), "IE torque on the tray (N mm)")):
+        for k, name_k in zip(keys, ("applied (ISO 14243-1)", "restraint", "contact (incl. friction)", "friction part")):
+            ax.plot(pct, [f[k] for f in frames], label=name_k)
+        ax.set_ylabel(lab)
+        ax.legend(fontsize=8)
+    for ax in axes.ravel():
+        ax.grid(alpha=0.3)
+    for ax in axes[1]:
+        ax.set_xlabel("gait cycle (%) [approximate: ISO 14243-1 AP force / IE torque whole cycle, -3 beyond 14 %]")
+    fig.suptitle("Kinematics under force control (restraint values assumed, docs/loading.md)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(folder / name, dpi=110)
+    plt.close(fig)
+    return name
 
 
 def wear_depth_maps(points, triangles, depth_mm, title: str, path: Path) -> None:

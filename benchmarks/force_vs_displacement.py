@@ -1,0 +1,161 @@
+"""ISO 14243-3 (displacement control) against ISO 14243-1 (force control) on the AMK, fast path.
+
+The AMK dovetail insert (configs/designs/amk_dovetail.toml, mesh level low), rigid-body fast path
+(``material.name = "rigid_j2rb"``), CoCr mu 0.04, the same flexion and axial load (the two parts share
+them), ``N_FRAMES`` frames per cycle. Per protocol, through the CLI: ``tkrwear mesh``, ``simulate``,
+``predict`` to 3 Mc (wear.law energy_mo with the seed's printed R_w and M, the default, not identified on
+data; geometry updates every ``UPDATE_MC`` Mc, creep on). Reported: kinematics ranges, peak contact
+pressure, the frictional-work-weighted cross-shear (seed eq. 3), the largest sliding distance per cycle,
+the 3 Mc articular wear (energy_mo with geometry updates, and Archard on the unworn fields at the default
+wear.k_start_mm3_per_nm = 2e-7 mm^3/(N m)), the displacement/force ratio, and the AP / IE loads of the
+contact on the tray. The published figure beside it (Dreyer et al. 2023, medRxiv
+10.1101/2023.05.09.23289712; ../shared/notes/literature.md): 4.4 mm^3/Mc under in-vivo ("Stan")
+displacement control against 1.6 mm^3/Mc under ISO force control, a ratio of 2.75; that study's
+displacement input is in-vivo, not ISO 14243-3, and its implant is not the AMK: it is a side-by-side
+figure, not a target. The fast path has no backside, so no backside wear or micromotion is reported.
+
+Assumptions in every row: the AMK dimensions (docs/geometry.md); the ISO 14243-3 waveform beyond 14 %
+and the whole ISO 14243-1 AP force / IE torque (docs/loading.md); the restraint presets (values recalled
+from secondary literature, docs/loading.md). Writes benchmarks/out/force_vs_displacement.{csv,md} and
+the kinematics plot benchmarks/out/force_vs_displacement_kinematics.png.
+
+Usage: ``python force_vs_displacement.py [N_FRAMES [UPDATE_MC]]`` (default 24 frames, 1.0 Mc).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import sys
+import time
+
+import numpy as np
+
+from _common import OUT, ROOT, RUNS, machine_note, summary, tkrwear, write_tables
+
+PUBLISHED = {"displacement_mm3_per_mc": 4.4, "force_mm3_per_mc": 1.6}
+CASES = {
+    "ISO 14243-3 (displacement)": ('"iso14243_3"', None),
+    "ISO 14243-1 (force), restraint iso14243_1_2009": ('"iso14243_1"', "iso14243_1_2009"),
+    "ISO 14243-1 (force), restraint iso14243_1_2009_gaps": ('"iso14243_1"', "iso14243_1_2009_gaps"),
+}
+
+
+def run_case(name: str, waveform: str, restraint: str | None, n_frames: int, update_mc: float) -> dict:
+    run = RUNS / ("fvd_" + "".join(c if c.isalnum() else "_" for c in name)[:48])
+    shutil.rmtree(run, ignore_errors=True)
+    sets = ['mesh.level="low"', 'material.name="rigid_j2rb"', f"gait.n_frames={n_frames}",
+            f"gait.waveform={waveform}", f"wear.update_mc={update_mc}", "wear.total_mc=3.0"]
+    if restraint:
+        sets.append(f'gait.restraint="{restraint}"')
+    args = ["mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", run]
+    for s in sets:
+        args += ["--set", s]
+    tkrwear(*args)
+    t0 = time.perf_counter()
+    tkrwear("simulate", "--run", run)
+    t_sim = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    tkrwear("predict", "--run", run)
+    t_pred = time.perf_counter() - t0
+    return {"run": run, "sim": summary(run), "t_sim": t_sim, "t_pred": t_pred}
+
+
+def figures(res: dict) -> dict:
+    from tkrwear_cli.stages.knee import read_fields
+    from tkrwear_cli.wear.evolution import cross_shear_mean, frozen_interval_volume_mm3
+    from tkrwear_cli.wear.frames import surface_frames
+    from tkrwear_cli.wear.laws import ArchardParams, make_law
+
+    run, s = res["run"], res["sim"]
+    fields = read_fields(run / "simulate" / "fields_articular.npz")
+    fr = surface_frames(fields)
+    with open(run / "predict" / "intervals.csv") as f:
+        rows = [r for r in csv.DictReader(line for line in f if not line.startswith("#"))]
+    art = [r for r in rows if r["surface"] == "articular" and r["condition"] == "default"]
+    v3 = sum(float(r["predicted_mm3"]) for r in art if float(r["interval_end_mc"]) <= 3.0 + 1e-9)
+    archard = frozen_interval_volume_mm3(make_law("archard", ArchardParams(k_mm3_per_nm=2e-7)), fields, 3e6)
+    frames = s["frames"]
+    return {
+        "ap_min_mm": s["ap_range_mm"][0], "ap_max_mm": s["ap_range_mm"][1],
+        "ie_min_deg": s["ie_range_deg"][0], "ie_max_deg": s["ie_range_deg"][1],
+        "peak_pressure_mpa": max(f["max_pressure_mpa"] for f in frames),
+        "mean_pressure_mpa": float(np.mean([f["mean_pressure_mpa"] for f in frames])),
+        "cross_shear": cross_shear_mean(fr),
+        "max_sliding_mm_per_cycle": float(fr.slip_length_mm.sum(axis=0).max(initial=0.0)),
+        "wear_3mc_energy_mo_mm3": v3, "wear_3mc_archard_unworn_mm3": archard,
+        "max_abs_tray_ap_force_n": max(abs(f["tray_contact_ap_force_n"]) for f in frames),
+        "max_abs_tray_ie_torque_nmm": max(abs(f["tray_contact_ie_torque_nmm"]) for f in frames),
+        "frames_on_fold": s.get("frames_on_fold", 0),
+        "max_ap_equivalent_error_mm": s.get("max_ap_equivalent_error_mm", 0.0),
+        "max_ie_equivalent_error_deg": s.get("max_ie_equivalent_error_deg", 0.0),
+        "simulate_s": res["t_sim"], "predict_s": res["t_pred"],
+    }
+
+
+def kinematics_plot(results: dict, path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for name, r in results.items():
+        fr = r["sim"]["frames"]
+        pct = [f["percent"] for f in fr]
+        style = "k--" if "14243-3" in name else "-"
+        axes[0].plot(pct, [f["ap_displacement_mm"] for f in fr], style, label=name)
+        axes[1].plot(pct, [f["ie_rotation_deg"] for f in fr], style, label=name)
+    for ax, lab in zip(axes, ("AP displacement (mm)", "IE rotation (deg)")):
+        ax.set_xlabel("gait cycle (%) [approximate: docs/loading.md]")
+        ax.set_ylabel(lab)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle("AMK, rigid_j2rb fast path: ISO 14243-3 input against ISO 14243-1 solved", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(n_frames: int, update_mc: float) -> None:
+    results = {name: run_case(name, wf, rs, n_frames, update_mc) for name, (wf, rs) in CASES.items()}
+    figs = {name: figures(r) for name, r in results.items()}
+    base = figs["ISO 14243-3 (displacement)"]
+    rows = []
+    for key in next(iter(figs.values())):
+        row = {"quantity": key}
+        for name, f in figs.items():
+            row[name] = f[key]
+        rows.append(row)
+    for name, f in figs.items():
+        if "14243-1" in name:
+            for law in ("wear_3mc_energy_mo_mm3", "wear_3mc_archard_unworn_mm3"):
+                rows.append({"quantity": f"ratio displacement / force, {law}", **{n: "" for n in figs},
+                             name: base[law] / f[law] if f[law] else float("nan")})
+    pub = PUBLISHED["displacement_mm3_per_mc"] / PUBLISHED["force_mm3_per_mc"]
+    rows.append({"quantity": "published ratio (Dreyer et al. 2023: 4.4 vs 1.6 mm^3/Mc; in-vivo displacement input)",
+                 **{n: "" for n in figs}, "ISO 14243-3 (displacement)": pub})
+    OUT.mkdir(parents=True, exist_ok=True)
+    kinematics_plot(results, OUT / "force_vs_displacement_kinematics.png")
+    (OUT / "force_vs_displacement_meta.json").write_text(json.dumps(
+        {n: {k: r["sim"].get(k) for k in ("control", "restraint", "force_control_passes", "waveform")}
+         for n, r in results.items()}, indent=1))
+    write_tables("force_vs_displacement", "ISO 14243-3 against ISO 14243-1 on the AMK (rigid-body fast path)", rows, [
+        machine_note(), f"AMK dovetail, mesh level low, rigid_j2rb, CoCr mu 0.04, {n_frames} frames, same flexion and "
+        "axial load under both protocols",
+        f"wear: energy_mo with the seed's printed R_w and M (default, not identified), geometry updates every "
+        f"{update_mc} Mc, creep on; Archard: k = 2e-7 mm^3/(N m) (the default wear.k_start_mm3_per_nm) on the unworn "
+        "fields; a level factor cancels in the ratios",
+        "cross_shear: frictional-work-weighted mean of seed eq. 3; max_sliding_mm_per_cycle: largest node sliding "
+        "distance over one cycle; tray loads: contact on the tray incl. friction",
+        "published: Dreyer et al. 2023 (medRxiv 10.1101/2023.05.09.23289712), 4.4 mm^3/Mc in-vivo displacement "
+        "control vs 1.6 mm^3/Mc ISO force control, a different implant and input: side by side, not a target",
+        "assumptions: AMK dimensions (docs/geometry.md), ISO waveforms beyond 14 % and the whole ISO 14243-1 AP "
+        "force / IE torque (docs/loading.md), restraint stiffnesses and free zones (recalled, unverified: "
+        "docs/loading.md); no backside (fast path)",
+        "kinematics plot: benchmarks/out/force_vs_displacement_kinematics.png"])
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 24, float(sys.argv[2]) if len(sys.argv) > 2 else 1.0)
