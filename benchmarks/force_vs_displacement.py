@@ -19,7 +19,7 @@ and the whole ISO 14243-1 AP force / IE torque (docs/loading.md); the restraint 
 from secondary literature, docs/loading.md). Writes benchmarks/out/force_vs_displacement.{csv,md} and
 the kinematics plot benchmarks/out/force_vs_displacement_kinematics.png.
 
-Usage: ``python force_vs_displacement.py [N_FRAMES [UPDATE_MC]]`` (default 24 frames, 1.0 Mc).
+Usage: ``python force_vs_displacement.py [N_FRAMES [UPDATE_MC]]`` (default 24 frames, 0.5 Mc).
 """
 
 from __future__ import annotations
@@ -158,4 +158,4 @@ def main(n_frames: int, update_mc: float) -> None:
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 24, float(sys.argv[2]) if len(sys.argv) > 2 else 1.0)
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 24, float(sys.argv[2]) if len(sys.argv) > 2 else 0.5)

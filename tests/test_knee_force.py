@@ -145,3 +145,31 @@ def test_restraint_refused_under_displacement_control(mesh):
                                        gait={"restraint": "iso14243_1_2002"}), mesh, n_frames=N_FRAMES)
     with pytest.raises(TkrwearError, match="force controlled"):
         gait_cycle(_cfg(ap_displacement_scale=2.0).gait)
+
+
+@pytest.mark.slow  # mesh + a force-controlled simulate + predict through the CLI: about a minute on 2 cores
+def test_simulate_and_predict_run_force_control_on_the_fast_path(tmp_path):
+    import json
+    from pathlib import Path
+
+    from conftest import tkrwear_cli_run
+
+    root = Path(__file__).resolve().parents[1]
+    run = tmp_path / "force"
+    tkrwear_cli_run("mesh", root / "configs/designs/amk_dovetail.toml", "--run", run, "--set", 'mesh.level="low"',
+                    "--set", 'material.name="rigid_j2rb"', "--set", "gait.n_frames=8",
+                    "--set", 'gait.waveform="iso14243_1"', "--set", "wear.update_mc=0.5", "--set", "wear.total_mc=0.5")
+    tkrwear_cli_run("simulate", "--run", run)
+    s = json.loads((run / "simulate/summary.json").read_text())
+    assert s["control"] == "force" and len(s["frames"]) == 8 and "kinematics.png" in s["plots"]
+    assert (run / "simulate/kinematics.png").is_file()
+    assert all("ap_force_residual_n" in f and "applied_ie_torque_nmm" in f for f in s["frames"])
+    assert s["ap_range_mm"][1] - s["ap_range_mm"][0] > 0.5  # the tray moves under the applied AP force
+    tkrwear_cli_run("predict", "--run", run)
+    p = json.loads((run / "predict/summary.json").read_text())
+    assert p["status"] == "complete" and p["material"] == "rigid_j2rb"
+    lines = [ln for ln in (run / "predict/intervals.csv").read_text().splitlines() if not ln.startswith("#")]
+    head = lines[0].split(",")
+    rows = [dict(zip(head, ln.split(","))) for ln in lines[1:]]
+    assert rows and all(r["surface"] == "articular" and float(r["predicted_mm3"]) > 0 for r in rows)
+    assert "iso14243_1" in (run / "predict/intervals.csv").read_text().splitlines()[0]

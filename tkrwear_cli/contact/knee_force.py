@@ -1,4 +1,5 @@
-"""ISO 14243-1 force control on the rigid-body fast path: AP and IE found by equilibrium.
+"""ISO 14243-1 force control on the rigid-body fast path: AP and IE found by equilibrium; the fast
+path's per-frame output rows (:func:`frame_row`, :func:`balance_row`, :func:`control_meta`).
 
 Under displacement control (ISO 14243-3) the tray's AP displacement ``a`` (mm) and IE rotation
 ``psi`` (deg) are prescribed per frame. Under force control (ISO 14243-1, ``gait.waveform =
@@ -23,16 +24,22 @@ taken about the stem axis (the z axis of the insert frame), where the applied to
 restraint act; the applied AP force and the restraint are assumed to act through that axis (no
 IE moment of their own). For each trial ``(a, psi)`` the femur's vertical offset and
 varus-valgus tilt follow from its own equilibrium (``KneeRigidModel.solve_frame``: ``F_z = W``,
-``M_y = 0``, normal pressure only, as under displacement control). The 2 x 2 system is solved by
-MINPACK's hybrid Powell method (``scipy.optimize.root(method="hybr")``, finite-difference
-Jacobian and Broyden updates), warm-started from the previous frame; tolerances
-``|R_AP| <= AP_RTOL max(W, 1 N)`` and ``|R_IE| <= IE_RTOL max(W, 1 N) w_tray``.
+``M_y = 0``, normal pressure only, as under displacement control), always started from the previous
+frame's (its equilibrium on a coarse J2-RB contact is not unique; a start that followed the iterates
+would make the residual depend on the path). The 2 x 2 system is solved by chord iterations with a
+wide finite-difference Jacobian, then Gauss-Seidel sweeps of bracketed 1-D solves
+(:func:`~tkrwear_cli.contact.knee_rigid.regula_falsi`) with local Newton steps (:meth:`ForceControl.solve_frame`).
+Tolerance as motion: ``|R_AP| <= 0.005 mm k_AP``, ``|R_IE| <= 0.01 deg k_IE`` (``KINEMATIC_TOL``; ``k``
+the frame's chord stiffness of contact and restraint, bounded by :meth:`ForceControl.stiffness`). Where
+the femur's own equilibrium jumps between two branches (a node stepping onto the J2-RB first-contact
+riser) the residual jumps across zero; such a frame keeps its best point when that is worth at most
+``FOLD_KINEMATIC_TOL`` = 0.05 mm and 0.25 deg of motion, flagged ``equilibrium = "fold"``.
 
 The friction of a frame depends on the previous frame's pose, and frame 0 follows the last frame
 (periodic cycle). The first pass starts frame 0 from the neutral pose at the last frame's flexion;
-each further pass re-solves frames from frame 0 with the previous pass's last pose until a frame's
-solution repeats the previous pass's to ``PERIODIC_TOL`` (then every later frame repeats too), at
-most ``MAX_PASSES`` passes.
+each further pass re-solves frames from frame 0 with the previous pass's last pose, starting each frame
+from its old solution, which is kept when it is still within tolerance (then every later frame repeats
+too: ``PERIODIC_TOL``), at most ``MAX_PASSES`` passes.
 
 Sign convention: a positive ``ap_force_n`` pushes the tray towards positive
 ``ap_displacement_mm`` (+y), a positive ``ie_torque_nmm`` turns it towards positive

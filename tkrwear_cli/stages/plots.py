@@ -118,8 +118,9 @@ def knee_kinematics_plot(frames: list[dict], folder: Path, name: str = "kinemati
     for ax in axes.ravel():
         ax.grid(alpha=0.3)
     for ax in axes[1]:
-        ax.set_xlabel("gait cycle (%) [approximate: ISO 14243-1 AP force / IE torque whole cycle, -3 beyond 14 %]")
-    fig.suptitle("Kinematics under force control (restraint values assumed, docs/loading.md)", fontsize=10)
+        ax.set_xlabel("gait cycle (%)")
+    fig.suptitle("Kinematics under force control (restraint values assumed; waveforms approximate: ISO 14243-1 AP "
+                 "force / IE torque over the whole cycle, ISO 14243-3 beyond 14 %; docs/loading.md)", fontsize=9)
     fig.tight_layout()
     fig.savefig(folder / name, dpi=110)
     plt.close(fig)

@@ -200,7 +200,8 @@ def _prediction_table(rows: list[dict], cfg, progress):
                               ("surface", "implant", "condition", "interval_start_mc", "interval_end_mc",
                                "predicted_mm3", "mean_pressure_mpa", "mean_cross_shear", "sliding_distance_mm")},
                              comments=[f"tkrwear predict: law {w.law}, contact {cfg.material.name}, "
-                                       f"update {w.update_mc} Mc; loading ISO 14243-3 approximate beyond 14 %"])
+                                       f"update {w.update_mc} Mc; loading {cfg.gait.csv_path or cfg.gait.waveform} "
+                                       f"(built-in ISO waveforms approximate, docs/loading.md)"])
     if w.effects:
         from tkrwear_cli.loop.apply import apply_effects
 
