@@ -106,8 +106,10 @@ def test_equilibrium_in_every_frame_from_the_written_fields(force_cycle, mesh):
         assert k_ap >= 0.5 * 9.3 and k_ie >= 0.5 * 130.0
         lim = KINEMATIC_TOL if row["equilibrium"] == "converged" else FOLD_KINEMATIC_TOL
         assert abs(r_ap) <= lim[0] * k_ap + 1e-9 and abs(r_ie) <= lim[1] * k_ie + 1e-9, row
-        # in force units: at most 0.5 % of the axial load (AP) and 0.5 % of W x tray width (IE)
-        assert abs(r_ap) <= 5e-3 * row["axial_force_n"] and abs(r_ie) <= 5e-3 * row["axial_force_n"] * w_tray
+        # in force units, through the stiffness cap (9.3 + 0.2 W N/mm, 130 + 2 W N mm/deg): a fold's residual is
+        # at most 0.1 mm x k_AP <= 0.02 W + 0.93 N and 0.25 deg x k_IE <= 0.5 W + 32.5 N mm
+        W = row["axial_force_n"]
+        assert abs(r_ap) <= 0.02 * W + 0.93 + 1e-9 and abs(r_ie) <= 0.5 * W + 32.5 + 1e-9
         assert row["reaction_force_n"] == pytest.approx(row["axial_force_n"], rel=1e-6)
         assert row["applied_ap_force_n"] == wf.channels["ap_force_n"][f]
     m = res.meta

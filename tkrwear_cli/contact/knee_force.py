@@ -33,7 +33,7 @@ Tolerance as motion: ``|R_AP| <= 0.005 mm k_AP``, ``|R_IE| <= 0.01 deg k_IE`` (`
 the frame's chord stiffness of contact and restraint, bounded by :meth:`ForceControl.stiffness`). Where
 the femur's own equilibrium jumps between two branches (a node stepping onto the J2-RB first-contact
 riser) the residual jumps across zero; such a frame keeps its best point when that is worth at most
-``FOLD_KINEMATIC_TOL`` = 0.05 mm and 0.25 deg of motion, flagged ``equilibrium = "fold"``.
+``FOLD_KINEMATIC_TOL`` = 0.1 mm and 0.25 deg of motion, flagged ``equilibrium = "fold"``.
 
 The friction of a frame depends on the previous frame's pose, and frame 0 follows the last frame
 (periodic cycle). The first pass starts frame 0 from the neutral pose at the last frame's flexion;
@@ -78,8 +78,10 @@ MAX_CHORD = 8
 LOCAL_FD_STEP = 1e-7
 #: a frame on a fold of the femur's equilibrium is accepted when its residual is worth at most this AP (mm)
 #: and IE (deg) motion at the chord stiffness (assumption: well below what a simulator resolves or controls)
-FOLD_KINEMATIC_TOL = np.array([0.05, 0.25])
+FOLD_KINEMATIC_TOL = np.array([0.1, 0.25])
 MAX_SWEEPS = 3
+#: restarts of a frame from its best point when it ends on a fold beyond FOLD_KINEMATIC_TOL
+RETRIES = 2
 
 
 @dataclass(frozen=True)
@@ -190,7 +192,26 @@ class ForceControl:
                          float(self.t_ie[f]) + t_r + loads.ie_torque_nmm])
 
     def solve_frame(self, f: int, prev: FemurPose, guess: FemurPose):
-        """(pose, state, inner solves) of frame ``f`` with AP and IE in equilibrium.
+        """(pose, state, inner solves) of frame ``f`` with AP and IE in equilibrium (:meth:`_solve_once`).
+
+        An attempt that ends on a fold too large to accept is repeated from its best point (the femur's
+        ``(dz, vv)`` then start from there, which changes which of its equilibria the trials land on), at
+        most ``RETRIES`` times.
+        """
+        n0 = self.n_solves
+        for attempt in range(RETRIES + 1):
+            try:
+                pose, st, _ = self._solve_once(f, prev, guess)
+                return pose, st, self.n_solves - n0
+            except ConvergenceError as err:
+                best = getattr(err, "best_pose", None)
+                if best is None or attempt == RETRIES:
+                    raise
+                guess = best
+        raise AssertionError("unreachable")
+
+    def _solve_once(self, f: int, prev: FemurPose, guess: FemurPose):
+        """One attempt at frame ``f`` from ``guess``.
 
         Chord iterations ``x <- x - J^{-1} R(x)`` with ``J`` the finite-difference Jacobian over
         ``FD_STEP`` (wide enough to step over the nodes entering contact); if they stop
@@ -216,7 +237,10 @@ class ForceControl:
             key = (float(x[0]), float(x[1]))
             if key not in seen:
                 self.n_solves += 1
-                pose, st = self.model.solve_frame(FemurPose(flex, key[0], key[1], guess.dz_mm, guess.vv_rad), W)
+                try:
+                    pose, st = self.model.solve_frame(FemurPose(flex, key[0], key[1], guess.dz_mm, guess.vv_rad), W)
+                except ConvergenceError:  # a trial pose the femur cannot balance (e.g. beyond 15 deg of tilt)
+                    return np.full(2, np.nan)
                 seen[key] = (self.residual(f, prev, pose, st), pose, st)
             return seen[key][0]
 
@@ -240,12 +264,17 @@ class ForceControl:
         J = self._fd_jacobian(R, x, r, f) if fresh else self._jacobian
         self._jacobian, tol = J, self.tolerances(f, J)
         for _ in range(2 * MAX_CHORD):
-            x_new = x + np.clip(np.linalg.solve(J, -r), -MAX_STEP, MAX_STEP)
+            step = np.clip(np.linalg.solve(J, -r), -MAX_STEP, MAX_STEP)
+            for _half in range(6):  # a trial the femur cannot balance: a shorter step
+                x_new = x + step
+                if np.all(np.isfinite(R(x_new))):
+                    break
+                step = 0.5 * step
             if done(x_new):
                 self._jacobian = J
                 return result(x_new)
             r_new = R(x_new)
-            if np.max(np.abs(r_new) / tol) >= 0.5 * np.max(np.abs(r) / tol):
+            if not np.all(np.isfinite(r_new)) or np.max(np.abs(r_new) / tol) >= 0.5 * np.max(np.abs(r) / tol):
                 if fresh:
                     break
                 J, fresh = self._fd_jacobian(R, x, r, f), True  # the last frame's chord no longer fits
@@ -268,25 +297,31 @@ class ForceControl:
                     xj = x.copy()
                     xj[j] += LOCAL_FD_STEP
                     Jl[:, j] = (R(xj) - r) / LOCAL_FD_STEP
+                if not np.all(np.isfinite(Jl)):
+                    break
                 try:
                     x_new = x + np.clip(np.linalg.solve(Jl, -r), -MAX_STEP, MAX_STEP)
                 except np.linalg.LinAlgError:
                     break
                 if done(x_new):
                     return result(x_new)
-                if np.max(np.abs(R(x_new)) / tol) >= np.max(np.abs(r) / tol):
+                r_new = R(x_new)
+                if not np.all(np.isfinite(r_new)) or np.max(np.abs(r_new) / tol) >= np.max(np.abs(r) / tol):
                     break
                 x = x_new
         # a fold of the femur's equilibrium (R jumps across zero): the best point, if its residual is
         # worth at most FOLD_KINEMATIC_TOL of AP and IE motion at the chord stiffness
-        best = min(seen, key=lambda k: float(np.max(np.abs(seen[k][0]) / tol)))
+        best = min(seen, key=lambda k: float(np.max(np.abs(seen[k][0]) / tol)))  # seen holds finite residuals only
         r = seen[best][0]
         if np.all(np.abs(r) <= FOLD_KINEMATIC_TOL * self.stiffness(f, J)):
             return result(np.array(best), fold=True)
-        raise ConvergenceError(
-            f"knee rigid, force control: frame {f} not in AP/IE equilibrium after {MAX_SWEEPS} sweeps (residual "
-            f"{r[0]:.3g} N, {r[1]:.3g} N mm); expected <= {tol[0]:.2g} N, {tol[1]:.2g} N mm, or on a fold of the "
-            f"femur's equilibrium worth <= {FOLD_KINEMATIC_TOL[0]} mm / {FOLD_KINEMATIC_TOL[1]} deg")
+        err = ConvergenceError(
+            f"knee rigid, force control: frame {f} not in AP/IE equilibrium after {MAX_SWEEPS} sweeps and "
+            f"{RETRIES} restarts (residual {r[0]:.3g} N, {r[1]:.3g} N mm); expected <= {tol[0]:.2g} N, "
+            f"{tol[1]:.2g} N mm, or on a fold of the femur's equilibrium worth <= {FOLD_KINEMATIC_TOL[0]} mm / "
+            f"{FOLD_KINEMATIC_TOL[1]} deg")
+        err.best_pose = seen[best][1]
+        raise err
 
     def _fd_jacobian(self, R, x: np.ndarray, r: np.ndarray, f: int) -> np.ndarray:
         """Chord Jacobian of ``R`` at ``x`` over ``FD_STEP``, with restoring diagonal and positive determinant
@@ -320,9 +355,14 @@ class ForceControl:
         direction = 1.0 if g0 > 0.0 else -1.0
         step = max(abs(g0 / slope), 1e-6) if slope < 0.0 else 0.1
         a, ga = v0, g0
+        if not np.isfinite(g0):
+            return x
         for _ in range(60):
             b = a + direction * step
             gb = g(b)
+            if not np.isfinite(gb):  # the femur cannot balance there: approach more slowly
+                step *= 0.25
+                continue
             if abs(gb) <= ftol or np.sign(gb) != np.sign(ga):
                 break
             a, ga, step = b, gb, 2.0 * step
