@@ -2,13 +2,15 @@
 
 The AMK dovetail insert (configs/designs/amk_dovetail.toml, mesh level low), rigid-body fast path
 (``material.name = "rigid_j2rb"``), CoCr mu 0.04, the same flexion and axial load (the two parts share
-them), ``N_FRAMES`` frames per cycle. Per protocol, through the CLI: ``tkrwear mesh``, ``simulate``,
-``predict`` to 3 Mc (wear.law energy_mo with the seed's printed R_w and M, the default, not identified on
-data; geometry updates every ``UPDATE_MC`` Mc, creep on). Reported: kinematics ranges, peak contact
-pressure, the frictional-work-weighted cross-shear (seed eq. 3), the largest sliding distance per cycle,
-the 3 Mc articular wear (energy_mo with geometry updates, and Archard on the unworn fields at the default
-wear.k_start_mm3_per_nm = 2e-7 mm^3/(N m)), the displacement/force ratio, and the AP / IE loads of the
-contact on the tray. The published figure beside it (Dreyer et al. 2023, medRxiv
+them), ``N_FRAMES`` frames per cycle. Per protocol, through the CLI: ``tkrwear mesh`` and ``simulate``; the
+3 Mc articular wear on the unworn geometry (no geometry update, no creep) from simulate's fields with the
+default laws: energy_mo with the seed's printed R_w and M (not identified on data) and Archard at the
+default wear.k_start_mm3_per_nm = 2e-7 mm^3/(N m). (``tkrwear predict`` with geometry updates runs under
+force control, tests/test_knee_force.py, but stopped on the worn insert at 1.5 Mc in this benchmark's
+first attempt: a frame's AP / IE equilibrium was not found, docs/knee_rigid.md.) Reported: kinematics
+ranges, peak contact pressure, the frictional-work-weighted cross-shear (seed eq. 3), the largest sliding
+distance per cycle, the 3 Mc wear, the displacement/force ratio, and the AP / IE loads of the contact on
+the tray. The published figure beside it (Dreyer et al. 2023, medRxiv
 10.1101/2023.05.09.23289712; ../shared/notes/literature.md): 4.4 mm^3/Mc under in-vivo ("Stan")
 displacement control against 1.6 mm^3/Mc under ISO force control, a ratio of 2.75; that study's
 displacement input is in-vivo, not ISO 14243-3, and its implant is not the AMK: it is a side-by-side
@@ -19,12 +21,11 @@ and the whole ISO 14243-1 AP force / IE torque (docs/loading.md); the restraint 
 from secondary literature, docs/loading.md). Writes benchmarks/out/force_vs_displacement.{csv,md} and
 the kinematics plot benchmarks/out/force_vs_displacement_kinematics.png.
 
-Usage: ``python force_vs_displacement.py [N_FRAMES [UPDATE_MC]]`` (default 24 frames, 0.5 Mc).
+Usage: ``python force_vs_displacement.py [N_FRAMES]`` (default 24 frames).
 """
 
 from __future__ import annotations
 
-import csv
 import json
 import shutil
 import sys
@@ -42,11 +43,11 @@ CASES = {
 }
 
 
-def run_case(name: str, waveform: str, restraint: str | None, n_frames: int, update_mc: float) -> dict:
+def run_case(name: str, waveform: str, restraint: str | None, n_frames: int) -> dict:
     run = RUNS / ("fvd_" + "".join(c if c.isalnum() else "_" for c in name)[:48])
     shutil.rmtree(run, ignore_errors=True)
     sets = ['mesh.level="low"', 'material.name="rigid_j2rb"', f"gait.n_frames={n_frames}",
-            f"gait.waveform={waveform}", f"wear.update_mc={update_mc}", "wear.total_mc=3.0"]
+            f"gait.waveform={waveform}"]
     if restraint:
         sets.append(f'gait.restraint="{restraint}"')
     args = ["mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", run]
@@ -55,11 +56,7 @@ def run_case(name: str, waveform: str, restraint: str | None, n_frames: int, upd
     tkrwear(*args)
     t0 = time.perf_counter()
     tkrwear("simulate", "--run", run)
-    t_sim = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    tkrwear("predict", "--run", run)
-    t_pred = time.perf_counter() - t0
-    return {"run": run, "sim": summary(run), "t_sim": t_sim, "t_pred": t_pred}
+    return {"run": run, "sim": summary(run), "t_sim": time.perf_counter() - t0}
 
 
 def figures(res: dict) -> dict:
@@ -68,13 +65,14 @@ def figures(res: dict) -> dict:
     from tkrwear_cli.wear.frames import surface_frames
     from tkrwear_cli.wear.laws import ArchardParams, make_law
 
+    from tkrwear_cli.config.knee import KneeRunConfig
+    from tkrwear_cli.wear.factory import law_factory
+
     run, s = res["run"], res["sim"]
     fields = read_fields(run / "simulate" / "fields_articular.npz")
     fr = surface_frames(fields)
-    with open(run / "predict" / "intervals.csv") as f:
-        rows = [r for r in csv.DictReader(line for line in f if not line.startswith("#"))]
-    art = [r for r in rows if r["surface"] == "articular" and r["condition"] == "default"]
-    v3 = sum(float(r["predicted_mm3"]) for r in art if float(r["interval_end_mc"]) <= 3.0 + 1e-9)
+    d = KneeRunConfig()
+    v3 = frozen_interval_volume_mm3(law_factory(d.wear, d.contact)("articular"), fields, 3e6)
     archard = frozen_interval_volume_mm3(make_law("archard", ArchardParams(k_mm3_per_nm=2e-7)), fields, 3e6)
     frames = s["frames"]
     return {
@@ -84,13 +82,13 @@ def figures(res: dict) -> dict:
         "mean_pressure_mpa": float(np.mean([f["mean_pressure_mpa"] for f in frames])),
         "cross_shear": cross_shear_mean(fr),
         "max_sliding_mm_per_cycle": float(fr.slip_length_mm.sum(axis=0).max(initial=0.0)),
-        "wear_3mc_energy_mo_mm3": v3, "wear_3mc_archard_unworn_mm3": archard,
+        "wear_3mc_energy_mo_unworn_mm3": v3, "wear_3mc_archard_unworn_mm3": archard,
         "max_abs_tray_ap_force_n": max(abs(f["tray_contact_ap_force_n"]) for f in frames),
         "max_abs_tray_ie_torque_nmm": max(abs(f["tray_contact_ie_torque_nmm"]) for f in frames),
         "frames_on_fold": s.get("frames_on_fold", 0),
         "max_ap_equivalent_error_mm": s.get("max_ap_equivalent_error_mm", 0.0),
         "max_ie_equivalent_error_deg": s.get("max_ie_equivalent_error_deg", 0.0),
-        "simulate_s": res["t_sim"], "predict_s": res["t_pred"],
+        "simulate_s": res["t_sim"],
     }
 
 
@@ -118,8 +116,8 @@ def kinematics_plot(results: dict, path) -> None:
     plt.close(fig)
 
 
-def main(n_frames: int, update_mc: float) -> None:
-    results = {name: run_case(name, wf, rs, n_frames, update_mc) for name, (wf, rs) in CASES.items()}
+def main(n_frames: int) -> None:
+    results = {name: run_case(name, wf, rs, n_frames) for name, (wf, rs) in CASES.items()}
     figs = {name: figures(r) for name, r in results.items()}
     base = figs["ISO 14243-3 (displacement)"]
     rows = []
@@ -130,7 +128,7 @@ def main(n_frames: int, update_mc: float) -> None:
         rows.append(row)
     for name, f in figs.items():
         if "14243-1" in name:
-            for law in ("wear_3mc_energy_mo_mm3", "wear_3mc_archard_unworn_mm3"):
+            for law in ("wear_3mc_energy_mo_unworn_mm3", "wear_3mc_archard_unworn_mm3"):
                 rows.append({"quantity": f"ratio displacement / force, {law}", **{n: "" for n in figs},
                              name: base[law] / f[law] if f[law] else float("nan")})
     pub = PUBLISHED["displacement_mm3_per_mc"] / PUBLISHED["force_mm3_per_mc"]
@@ -144,9 +142,9 @@ def main(n_frames: int, update_mc: float) -> None:
     write_tables("force_vs_displacement", "ISO 14243-3 against ISO 14243-1 on the AMK (rigid-body fast path)", rows, [
         machine_note(), f"AMK dovetail, mesh level low, rigid_j2rb, CoCr mu 0.04, {n_frames} frames, same flexion and "
         "axial load under both protocols",
-        f"wear: energy_mo with the seed's printed R_w and M (default, not identified), geometry updates every "
-        f"{update_mc} Mc, creep on; Archard: k = 2e-7 mm^3/(N m) (the default wear.k_start_mm3_per_nm) on the unworn "
-        "fields; a level factor cancels in the ratios",
+        "wear: 3 Mc on the unworn geometry (no geometry update, no creep): energy_mo with the seed's printed R_w and M "
+        "(default, not identified), Archard with k = 2e-7 mm^3/(N m) (the default wear.k_start_mm3_per_nm); a level "
+        "factor cancels in the ratios",
         "cross_shear: frictional-work-weighted mean of seed eq. 3; max_sliding_mm_per_cycle: largest node sliding "
         "distance over one cycle; tray loads: contact on the tray incl. friction",
         "published: Dreyer et al. 2023 (medRxiv 10.1101/2023.05.09.23289712), 4.4 mm^3/Mc in-vivo displacement "
@@ -158,4 +156,4 @@ def main(n_frames: int, update_mc: float) -> None:
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 24, float(sys.argv[2]) if len(sys.argv) > 2 else 0.5)
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 24)
