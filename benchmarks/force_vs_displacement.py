@@ -6,8 +6,8 @@ them), ``N_FRAMES`` frames per cycle. Per protocol, through the CLI: ``tkrwear m
 3 Mc articular wear on the unworn geometry (no geometry update, no creep) from simulate's fields with the
 default laws: energy_mo with the seed's printed R_w and M (not identified on data) and Archard at the
 default wear.k_start_mm3_per_nm = 2e-7 mm^3/(N m). (``tkrwear predict`` with geometry updates runs under
-force control, tests/test_knee_force.py, but stopped on the worn insert at 1.5 Mc in this benchmark's
-first attempt: a frame's AP / IE equilibrium was not found, docs/knee_rigid.md.) Reported: kinematics
+force control, tests/test_knee_force.py, but stopped on the insert worn to 2.0 Mc on these run
+directories: a frame's AP / IE equilibrium was not found, docs/knee_rigid.md.) Reported: kinematics
 ranges, peak contact pressure, the frictional-work-weighted cross-shear (seed eq. 3), the largest sliding
 distance per cycle, the 3 Mc wear, the displacement/force ratio, and the AP / IE loads of the contact on
 the tray. The published figure beside it (Dreyer et al. 2023, medRxiv

@@ -79,7 +79,7 @@ LOCAL_FD_STEP = 1e-7
 #: a frame on a fold of the femur's equilibrium is accepted when its residual is worth at most this AP (mm)
 #: and IE (deg) motion at the chord stiffness (assumption: well below what a simulator resolves or controls)
 FOLD_KINEMATIC_TOL = np.array([0.1, 0.25])
-MAX_SWEEPS = 3
+MAX_SWEEPS = 6
 #: restarts of a frame from its best point when it ends on a fold beyond FOLD_KINEMATIC_TOL
 RETRIES = 2
 
