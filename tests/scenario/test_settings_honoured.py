@@ -103,11 +103,15 @@ def test_cad_tray_mesh_and_force_control_are_refused(tmp_path):
                        "--set", f'cad.tray_mesh="{stl}"', ok=False), "cad.tray_mesh")
     assert not (r / "mesh").exists()
     for mat in ("rigid_j2rb", "j2"):
-        for extra, needle in (({"cad": {"tray_mesh": str(stl)}}, "cad.tray_mesh"),
-                              ({"gait": {"waveform": "iso14243_1"}}, "force controlled")):
-            cfg = KneeRunConfig.model_validate({"material": {"name": mat}, **extra})
-            with pytest.raises(TkrwearError, match=needle):
-                check_solver_settings(cfg)
+        cfg = KneeRunConfig.model_validate({"material": {"name": mat}, "cad": {"tray_mesh": str(stl)}})
+        with pytest.raises(TkrwearError, match="cad.tray_mesh"):
+            check_solver_settings(cfg)
+    # force control: honoured by the fast path (tests/scenario/test_knee_force.py), refused by the deformable gait
+    check_solver_settings(KneeRunConfig.model_validate({"material": {"name": "rigid_j2rb"},
+                                                        "gait": {"waveform": "iso14243_1"}}))
+    with pytest.raises(TkrwearError, match="force controlled"):
+        check_solver_settings(KneeRunConfig.model_validate({"material": {"name": "j2"},
+                                                            "gait": {"waveform": "iso14243_1"}}))
     cfg = KneeRunConfig.model_validate({"material": {"name": "j2"}, "cad": {"femur_mesh": str(stl)}})
     with pytest.raises(TkrwearError, match="only the rigid-body fast path"):
         check_solver_settings(cfg)

@@ -7,7 +7,7 @@ from conftest import ROOT
 
 PKG = ROOT / "tkrwear_cli"
 #: lowest first; a folder may import its own layer's modules and anything below
-LAYERS = [{"errors"}, {"config", "io", "loading", "materials"}, {"geometry"}, {"wear"}, {"contact"}, {"fem"},
+LAYERS = [{"errors"}, {"io", "loading", "materials"}, {"config"}, {"geometry"}, {"wear"}, {"contact"}, {"fem"},
           {"loop"}, {"study"}, {"stages"}, {"cli"}]
 LEVEL = {name: k for k, layer in enumerate(LAYERS) for name in layer}
 MAX_LINES = 550

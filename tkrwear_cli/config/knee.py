@@ -14,6 +14,7 @@ from pydantic import Field, model_validator
 from tkrwear_cli.config.design import KneeDesign
 from tkrwear_cli.config.base import Section
 from tkrwear_cli.config.schema import SolverSection
+from tkrwear_cli.loading.iso14243 import DEFAULT_RESTRAINT_NAME, RESTRAINTS
 
 #: sections of a knee config that define the mesh
 KNEE_MESH_SECTIONS = ("insert", "femur", "lock", "tray", "mesh", "name", "cad")
@@ -53,6 +54,9 @@ class GaitSection(Section):
         None, description="frames (percent of the cycle, nearest frame) at which the deformable gait writes the "
         "insert's stress fields (simulate/insert_stress*.xdmf); None: the load peaks at 13 and 45 %; [] writes none; "
         "the rigid-body fast path has no stress and refuses a list")
+    restraint: Literal[tuple(RESTRAINTS)] = Field(  # type: ignore[valid-type]
+        DEFAULT_RESTRAINT_NAME, description="force control (iso14243_1) only: the soft-tissue restraint preset "
+        "(AP and IE springs; every preset's values are assumptions, docs/loading.md)")
 
     @model_validator(mode="after")
     def _stress_frames_in_cycle(self):

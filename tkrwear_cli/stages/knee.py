@@ -45,7 +45,8 @@ def check_solver_settings(cfg) -> None:
       plane and lock faces, the rigid-body fast path has no tray);
     * ``cad.femur_mesh``: honoured by the rigid-body fast path only (the deformable gait's femur is
       the analytic condyle pair);
-    * a force-controlled ``gait.waveform``: both solvers drive the femur by displacement;
+    * a force-controlled ``gait.waveform`` (ISO 14243-1): honoured by the rigid-body fast path (AP and IE
+      by equilibrium, docs/knee_rigid.md); the deformable gait drives the femur by displacement.
     * ``gait.stress_frames_percent`` (a list): the rigid-body fast path has no insert stress.
     """
     from tkrwear_cli.loading.cycle import require_displacement_control
@@ -62,7 +63,8 @@ def check_solver_settings(cfg) -> None:
         raise TkrwearError(f"gait.stress_frames_percent = {cfg.gait.stress_frames_percent}: the rigid-body fast path "
                            f"has no deformable insert and writes no stress fields; remove the key or use a deformable "
                            f"material (material.name = 'j2')")
-    require_displacement_control(cfg.gait, solver)
+    if not cfg.material.is_rigid:
+        require_displacement_control(cfg.gait, solver)
 
 
 def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict | None = None,
