@@ -84,3 +84,17 @@ def test_design_files_show_every_key_with_its_default():
             leaf = r["key"].rpartition(".")[2]
             assert f"{leaf} =" in text, (f.name, r["key"])
         KneeRunConfig.model_validate(given)
+
+
+@pytest.mark.parametrize("old,new,value", [("contact.penalty_factor", "contact.penalty_stiffness_factor", 40.0),
+                                           ("gait.micromotion_tolerance", "gait.preconditioning_micromotion_rtol", 0.1),
+                                           ("contact.articular_friction", "contact.friction_coefficient", 0.07)])
+def test_renamed_keys_read_their_old_names_and_refuse_both(old, new, value):
+    from tkrwear_cli.config.load import load_config
+    from tkrwear_cli.errors import TkrwearError
+
+    cfg = load_config(DESIGN, [f"{old}={value}"])
+    sec, key = new.split(".")
+    assert getattr(getattr(cfg, sec), key) == value
+    with pytest.raises(TkrwearError, match=f"give '{key}' only"):
+        load_config(DESIGN, [f"{old}={value}", f"{new}={value}"])

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import typing
 
+from typing import ClassVar
+
 from pydantic import BaseModel, ConfigDict, model_validator
 
 from tkrwear_cli.errors import TkrwearError
@@ -42,11 +44,22 @@ def _holds_bool(value) -> bool:
 class Section(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
+    #: old key name -> its name now; a file may use either, not both
+    RENAMED: ClassVar[dict[str, str]] = {}
+
     @model_validator(mode="before")
     @classmethod
     def _no_bool_for_number(cls, data):
-        """``true`` is not 1.0: refuse a boolean for a key (or an item of a key) that is not boolean
-        (pydantic's lax mode would turn ``size_contact_mm = true`` into 1.0)."""
+        """Old key names (``RENAMED``) mapped onto the new ones; then ``true`` is not 1.0: refuse a
+        boolean for a key (or an item of a key) that is not boolean (pydantic's lax mode would turn
+        ``size_contact_mm = true`` into 1.0)."""
+        if isinstance(data, dict) and cls.RENAMED:
+            data = dict(data)
+            for old, new in cls.RENAMED.items():
+                if old in data:
+                    if new in data:
+                        raise ValueError(f"give '{new}' only ('{old}' is its old name)")
+                    data[new] = data.pop(old)
         if isinstance(data, dict):
             for key, value in data.items():
                 f = cls.model_fields.get(key)

@@ -35,6 +35,7 @@ class KneeMaterialSection(Section):
 
 
 class GaitSection(Section):
+    RENAMED = {"micromotion_tolerance": "preconditioning_micromotion_rtol"}
     """The gait cycle that drives the knee (see docs/loading.md)."""
 
     waveform: Literal["iso14243_3", "iso14243_1"] = "iso14243_3"
@@ -42,7 +43,9 @@ class GaitSection(Section):
     n_frames: int = Field(50, ge=8, le=2000, description="frames per gait cycle")
     cycle_time_s: float = Field(1.0, gt=0, le=100, description="duration of one cycle (1 Hz simulators)")
     max_preconditioning_cycles: int = Field(4, ge=1, le=20)
-    micromotion_tolerance: float = Field(0.05, gt=0, lt=1, description="relative change of peak cumulative micromotion")
+    preconditioning_micromotion_rtol: float = Field(
+        0.05, gt=0, lt=1, description="preconditioning stops when the peak cumulative backside micromotion changes "
+        "by less than this fraction between two cycles (deformable gait)")
     axial_offset_medial_fraction: float = Field(0.07, ge=0, le=0.3, description="ISO load offset / tray width")
     femur_ml: Literal["fixed", "free"] = Field(
         "free", description="femur ML translation: free (found by ML force equilibrium, ISO 14243-3) or "
@@ -67,21 +70,13 @@ class GaitSection(Section):
 
 
 class KneeContactSection(Section):
+    RENAMED = {"articular_friction": "friction_coefficient", "penalty_factor": "penalty_stiffness_factor"}
     friction_coefficient: float = Field(0.04, ge=0, le=1, description="Coulomb coefficient of the articular "
                                         "contact, CoCr femur on PE (the backside's follows contact.tray_finish)")
 
-    @model_validator(mode="before")
-    @classmethod
-    def _renamed_key(cls, data):
-        """``articular_friction`` (before this version) is ``friction_coefficient``, the benchmark's name."""
-        if isinstance(data, dict) and "articular_friction" in data:
-            if "friction_coefficient" in data:
-                raise ValueError("give contact.friction_coefficient only (articular_friction is its old name)")
-            data = {**data, "friction_coefficient": data["articular_friction"]}
-            data.pop("articular_friction")
-        return data
     tray_finish: Literal["cocr_polished", "ti_grit_blasted"] = "cocr_polished"
-    penalty_factor: float = Field(30.0, gt=0, le=1e4, description="k_n = factor * E / h_contact")
+    penalty_stiffness_factor: float = Field(30.0, gt=0, le=1e4, description="penalty stiffness k_n = factor * E / "
+                                            "size_contact_mm (N/mm^3)")
     slip_regularisation_mm: float = Field(1e-4, gt=0, le=0.1)
 
     @property
@@ -97,7 +92,8 @@ class WearSection(Section):
     k_start_mm3_per_nm: float = Field(2e-7, gt=0, lt=1e-3, description="identify-k starting Archard factor")
     k_tolerance: float = Field(0.015, gt=0, lt=0.5, description="identify-k volume tolerance (seed: 1.5 %)")
     creep: bool = Field(True, description="add creep (seed eq. 18, natural log) to the geometry update")
-    mode_mechanism_backside: float = Field(0.05, gt=0, le=1, description="seed eq. 19 MM for the backside")
+    mode_mechanism_backside: float = Field(0.05, gt=0, le=1, description="seed eq. 19 mode-mechanism factor MM of the "
+                                           "backside: its energy-MO work x MM (1 on the articular surface)")
     periodic_rtol: float | None = Field(
         None, gt=0, lt=1, description="energy_mo: run cycles until the per-cycle depth is periodic to this "
         "tolerance; None: the seed's practice (3 preconditioning cycles, then one cycle x N)")

@@ -94,7 +94,9 @@ class MaterialSection(Section):
 
 class ContactSection(Section):
     method: Literal["penalty"] = "penalty"
-    penalty_factor: float = Field(30.0, gt=0, le=1e4, description="k_n = factor * E / h_contact (N/mm^3)")
+    RENAMED = {"penalty_factor": "penalty_stiffness_factor"}
+    penalty_stiffness_factor: float = Field(30.0, gt=0, le=1e4, description="penalty stiffness k_n = factor * E / "
+                                            "h_contact (N/mm^3)")
     friction_coefficient: float = Field(0.0, ge=0, le=2)
     slip_regularisation_mm: float = Field(
         1e-3, gt=0, le=1, description="slip at which the regularised Coulomb law reaches 71 % of mu p"

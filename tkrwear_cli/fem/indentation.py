@@ -103,7 +103,7 @@ class IndentationModel:
         self.dc = fem.Constant(msh, np.zeros(3))
         self.sphere = Sphere(self.center, R)
         h_c = cfg.mesh.size_contact_mm
-        self.k_n = cfg.contact.penalty_factor * instantaneous_modulus_mpa(material) / h_c
+        self.k_n = cfg.contact.penalty_stiffness_factor * instantaneous_modulus_mpa(material) / h_c
         self.law = PenaltyCoulomb(self.k_n, cfg.contact.friction_coefficient, cfg.contact.slip_regularisation_mm)
         ds = ufl.Measure("ds", domain=msh, subdomain_data=facet_tags,
                          metadata={"quadrature_degree": cfg.contact.quadrature_degree})

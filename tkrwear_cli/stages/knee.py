@@ -27,8 +27,8 @@ GAIT_SECTIONS = ("material", "gait", "contact", "solver")
 #: articular surface, tray ML width): the lock (it shapes the solid, not the articular surface), the tray
 #: finish and AP depth, the FE penalty and solver, the FE gait's ML mode and preconditioning, the backside
 #: wear mode. A study varying one of them on the fast path is refused (stages/sweep.py).
-RIGID_IGNORES = ("lock.", "tray.tray_ap_depth_mm", "contact.tray_finish", "contact.penalty_factor", "solver.",
-                 "gait.femur_ml", "gait.max_preconditioning_cycles", "gait.micromotion_tolerance",
+RIGID_IGNORES = ("lock.", "tray.tray_ap_depth_mm", "contact.tray_finish", "contact.penalty_stiffness_factor", "solver.",
+                 "gait.femur_ml", "gait.max_preconditioning_cycles", "gait.preconditioning_micromotion_rtol",
                  "gait.cycle_time_s", "wear.mode_mechanism_backside")
 
 

@@ -63,7 +63,7 @@ def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cyc
     n_frames : frames per cycle (default ``cfg.gait.n_frames``).
     cycles : fixed number of cycles; default: repeat (up to
         ``cfg.gait.max_preconditioning_cycles``) until the peak cumulative backside
-        micromotion changes by less than ``cfg.gait.micromotion_tolerance`` between cycles.
+        micromotion changes by less than ``cfg.gait.preconditioning_micromotion_rtol`` between cycles.
     progress : called with each ``FrameRecord``.
     frames : optional explicit list of ``(percent, Kinematics)`` replacing the ISO cycle
         (load-unload tests); the seating uses the first frame's kinematics at 0 % then.
@@ -246,7 +246,7 @@ def _gait_cycles(model: KneeGaitModel, *, cfg: KneeRunConfig, frames: list, resu
                 result.insert_stress = {"points_mm": snaps.points_mm, "tets": snaps.tets, "node_ids": snaps.node_ids,
                                         "frames": {i: (frames[i][0], st) for i, st in sorted(cs.stress.items())}}
         prev_peak, prev_states, cs = peak, states, None
-        if cycles is None and change is not None and change < cfg.gait.micromotion_tolerance:
+        if cycles is None and change is not None and change < cfg.gait.preconditioning_micromotion_rtol:
             result.preconditioning_converged = True
             break
         save(cyc + 1, None)

@@ -66,7 +66,7 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
         self.qm.dt_s = self.frame_dt_s
         self.dofs = self.V.dofmap.index_map.size_global * 3
         h_c = cfg.mesh.size_contact_mm
-        self.k_n = cfg.contact.penalty_factor * E / h_c
+        self.k_n = cfg.contact.penalty_stiffness_factor * E / h_c
         eps = cfg.contact.slip_regularisation_mm
         mu_a, mu_b = cfg.contact.friction_coefficient, cfg.contact.backside_friction
         self.mu_a, self.mu_b, self.eps = mu_a, mu_b, eps
