@@ -157,3 +157,17 @@ def test_stress_frames_are_refused_by_the_rigid_path_and_checked():
         check_solver_settings(amk_config(material={"name": "rigid_j2rb"}, gait={"stress_frames_percent": [13.0]}))
     with pytest.raises(Exception, match="percent of the cycle"):
         amk_config(gait={"stress_frames_percent": [120.0]})
+
+
+def test_pvd_collection_lists_one_vtu_per_frame_at_the_cycle_percent(run):
+    import xml.etree.ElementTree as ET
+
+    f = np.load(run / "simulate/fields_articular.npz")
+    s = json.loads((run / "simulate/summary.json").read_text())
+    sets = ET.parse(run / "simulate/fields_articular.pvd").getroot().find("Collection").findall("DataSet")
+    assert [float(d.get("timestep")) for d in sets] == pytest.approx([fr["percent"] for fr in s["frames"]], abs=1e-12)
+    for k, d in enumerate(sets):
+        m = meshio.read(run / "simulate" / d.get("file"))
+        assert np.array_equal(m.points, f["points_mm"])
+        assert np.array_equal(m.point_data["pressure_mpa"], f["pressure_mpa"][k])
+        assert np.array_equal(m.point_data["slip_mm"], f["slip_mm"][k])

@@ -137,6 +137,32 @@ def write_time_series(path: Path, points, cells: dict, times, point_data: list[d
     return [path, h5_path]
 
 
+def write_pvd(path: Path, points, cells: dict, times, point_data: list[dict]) -> list[Path]:
+    """The same time series as a ParaView collection: ``path`` (``.pvd``) listing one VTU file per
+    step in ``<stem>_vtu/step_NNN.vtu`` (binary, zlib; each opens alone in ``meshio.read``), with
+    ``timestep`` = the time value. Returns the files written (the ``.pvd`` last)."""
+    import meshio
+
+    path = Path(path)
+    folder = path.with_name(f"{path.stem}_vtu")
+    folder.mkdir(parents=True, exist_ok=True)
+    (kind, conn), = cells.items()
+    root = ET.Element("VTKFile", type="Collection", version="0.1")
+    coll = ET.SubElement(root, "Collection")
+    written = []
+    for k, (t, data) in enumerate(zip(times, point_data)):
+        vtu = folder / f"step_{k:03d}.vtu"
+        with atomic_path(vtu) as tmp:
+            meshio.write(tmp, meshio.Mesh(points, [(kind, conn)], point_data=data), file_format="vtu",
+                         binary=True, compression="zlib")
+        ET.SubElement(coll, "DataSet", timestep=repr(float(t)), part="0", file=f"{folder.name}/{vtu.name}")
+        written.append(vtu)
+    ET.indent(root)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(b'<?xml version="1.0"?>\n' + ET.tostring(root))
+    return written + [path]
+
+
 def write_grid(path: Path, points, cells: dict, point_data: dict | None = None,
                cell_data: dict | None = None) -> list[Path]:
     """One uniform grid as XDMF 3 + HDF5 (``meshio.write``); returns ``[xdmf, h5]``.
@@ -189,7 +215,8 @@ def cycle_aggregates(fields: dict) -> dict:
 
 
 def write_surface_fields(folder: Path, surface: str, fields: dict, info: dict, times) -> list[str]:
-    """``fields_<surface>.npz``, ``fields_<surface>.xdmf`` (+ ``.h5``) and ``fields_<surface>_cycle.xdmf`` (+ ``.h5``).
+    """``fields_<surface>.npz``, ``fields_<surface>.xdmf`` (+ ``.h5``), the same steps as
+    ``fields_<surface>.pvd`` (+ ``fields_<surface>_vtu/``) and ``fields_<surface>_cycle.xdmf`` (+ ``.h5``).
 
     Parameters
     ----------
@@ -209,9 +236,10 @@ def write_surface_fields(folder: Path, surface: str, fields: dict, info: dict, t
     steps = [{k: np.asarray(fields[k][f]) for k in FRAME_ARRAYS if k in fields}
              for f in range(len(fields["pressure_mpa"]))]
     written = write_time_series(folder / f"fields_{surface}.xdmf", pts, cells, times, steps)
+    written += write_pvd(folder / f"fields_{surface}.pvd", pts, cells, times, steps)
     agg = {"node_id": np.asarray(fields["node_ids"], dtype=np.int64), **cycle_aggregates(fields)}
     written += write_grid(folder / f"fields_{surface}_cycle.xdmf", pts, cells, agg)
-    return [f"fields_{surface}.npz"] + [p.name for p in written]
+    return [f"fields_{surface}.npz"] + [p.relative_to(folder).as_posix() for p in written]
 
 
 #: per-node arrays of a wear-loop update record (``tkrwear_cli.wear.evolution.UpdateRecord.surfaces``)
