@@ -179,7 +179,7 @@ CASES = [
     ("knee_zero_update", lambda c: knee_mesh(c, "wear.update_mc=0"), ["wear.update_mc"]),
     ("knee_condition_on_mesh", lambda c: knee_mesh(c, 'conditions.x=["mesh.level=\\"high\\""]'), ["conditions.x"]),
     ("knee_both_friction_names", lambda c: knee_mesh(c, "contact.articular_friction=0.1",
-                                                      "contact.friction_coefficient=0.1"), ["friction_coefficient only"]),
+                                                      "contact.friction_coefficient=0.1"), ["give 'friction_coefficient' only"]),
     ("knee_unknown_law", lambda c: knee_mesh(c, 'wear.law="magic"'), ["wear.law"]),
     ("knee_unknown_section", lambda c: mesh(c, c.knee_cfg("[simulate]\nx = 1")), ["unknown key 'simulate'"]),
     ("knee_unknown_top_key", lambda c: mesh(c, c.file("knee.toml", "foo = 1\n" + DESIGN.read_text())),
