@@ -33,6 +33,16 @@ UPSTREAM_OF = {
 }
 
 
+def restart_key(mesh_manifest: dict, **parts) -> str:
+    """The key of a stage's restart file: sha256 of the mesh file's hash (from the mesh stage's
+    manifest) and ``parts`` (the config and whatever else shapes the result), as sorted JSON."""
+    from tkrwear_cli.stages.runconfig import MESH_FILE
+
+    mesh_sha = next((r["sha256"] for r in mesh_manifest.get("outputs", []) if r["path"].endswith(MESH_FILE)), "")
+    blob = json.dumps({"mesh": mesh_sha, **parts}, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
 def sha256(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:

@@ -17,7 +17,7 @@ import numpy as np
 
 from tkrwear_cli.errors import TkrwearError
 from tkrwear_cli.io.atomic import write_json
-from tkrwear_cli.stages.common import SUMMARY, building, input_records, read_manifest, sha256, write_manifest
+from tkrwear_cli.stages.common import SUMMARY, building, input_records, read_manifest, restart_key, sha256, write_manifest
 from tkrwear_cli.stages.runconfig import CONFIG_FILE, MESH_FILE
 from tkrwear_cli.stages.runconfig import upstream_config
 
@@ -111,17 +111,11 @@ PARTIAL = "identify-k.partial"
 
 def _chain_checkpoint(run_dir: Path, cfg, imp: str, by_surface: dict):
     """One implant chain's restart file, keyed by the mesh, the config and the measured volumes."""
-    import hashlib
-    import json
-
     from tkrwear_cli.config.load import config_to_dict
     from tkrwear_cli.wear.evolution import LoopCheckpoint
 
-    mesh = read_manifest(run_dir, "mesh")
-    mesh_sha = next((r["sha256"] for r in mesh.get("outputs", []) if r["path"].endswith(MESH_FILE)), "")
-    blob = json.dumps({"mesh": mesh_sha, "config": config_to_dict(cfg), "implant": imp, "targets": by_surface},
-                      sort_keys=True, default=str)
-    return LoopCheckpoint(run_dir / PARTIAL / imp, hashlib.sha256(blob.encode()).hexdigest())
+    key = restart_key(read_manifest(run_dir, "mesh"), config=config_to_dict(cfg), implant=imp, targets=by_surface)
+    return LoopCheckpoint(run_dir / PARTIAL / imp, key)
 
 
 def _print_prefixed(prefix: str):

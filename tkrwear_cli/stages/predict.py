@@ -21,7 +21,7 @@ import numpy as np
 from tkrwear_cli.errors import TkrwearError
 from tkrwear_cli.io.atomic import write_json
 from tkrwear_cli.io.meshfiles import read_mesh
-from tkrwear_cli.stages.common import SUMMARY, building, input_records, read_manifest, sha256, write_manifest
+from tkrwear_cli.stages.common import SUMMARY, building, input_records, read_manifest, restart_key, sha256, write_manifest
 from tkrwear_cli.stages.runconfig import CONFIG_FILE, MESH_FILE
 from tkrwear_cli.stages.runconfig import upstream_config, with_overrides
 from tkrwear_cli.io.measured import PE_DENSITY_MG_PER_MM3
@@ -212,16 +212,11 @@ def _evolve_condition(run_dir: Path, cfg, k_by_surface, cond: str, progress, t0)
 
 def _loop_checkpoint(run_dir: Path, cfg, k_by_surface, cond: str):
     """The wear loop's restart file of one condition, keyed by the mesh, the config and the k used."""
-    import hashlib
-
     from tkrwear_cli.config.load import config_to_dict
     from tkrwear_cli.wear.evolution import LoopCheckpoint
 
-    mesh = read_manifest(run_dir, "mesh")
-    mesh_sha = next((r["sha256"] for r in mesh.get("outputs", []) if r["path"].endswith(MESH_FILE)), "")
-    blob = json.dumps({"mesh": mesh_sha, "config": config_to_dict(cfg), "k": k_by_surface, "condition": cond},
-                      sort_keys=True, default=str)
-    return LoopCheckpoint(run_dir / PARTIAL / cond, hashlib.sha256(blob.encode()).hexdigest())
+    key = restart_key(read_manifest(run_dir, "mesh"), config=config_to_dict(cfg), k=k_by_surface, condition=cond)
+    return LoopCheckpoint(run_dir / PARTIAL / cond, key)
 
 
 def _move_worn(records, src: Path, dst: Path):

@@ -19,7 +19,7 @@ from tkrwear_cli.config.load import config_to_dict
 from tkrwear_cli.config.schema import RunConfig
 from tkrwear_cli.errors import ConvergenceError, TkrwearError
 from tkrwear_cli.io.atomic import write_json
-from tkrwear_cli.stages.common import SUMMARY, building, input_records, read_manifest, write_manifest
+from tkrwear_cli.stages.common import SUMMARY, building, input_records, read_manifest, restart_key, write_manifest
 from tkrwear_cli.stages.runconfig import CONFIG_FILE, MESH_FILE, effective_config
 
 FIELD_ARRAYS = ("pressure_mpa", "slip_mm", "shear_traction_mpa", "displacement_mm", "gap_mm")  #: npz arrays per step
@@ -266,9 +266,6 @@ RESUMABLE_CHANGES = {"solver": ("max_newton_iterations", "max_cutbacks")}
 
 def _gait_checkpoint(run_dir: Path, man: dict, cfg):
     """The FE gait's checkpoint in ``DIR/simulate.partial``, keyed by mesh, physics and ranks."""
-    import hashlib
-    import json
-
     from mpi4py import MPI
 
     from tkrwear_cli.fem.knee import GaitCheckpoint
@@ -277,6 +274,4 @@ def _gait_checkpoint(run_dir: Path, man: dict, cfg):
     for sec, keys in RESUMABLE_CHANGES.items():
         for k in keys:
             snap.get(sec, {}).pop(k, None)
-    mesh_sha = next((r["sha256"] for r in man.get("outputs", []) if r["path"].endswith(MESH_FILE)), "")
-    blob = json.dumps({"mesh": mesh_sha, "config": snap, "ranks": MPI.COMM_WORLD.size}, sort_keys=True)
-    return GaitCheckpoint(run_dir / "simulate.partial", hashlib.sha256(blob.encode()).hexdigest())
+    return GaitCheckpoint(run_dir / "simulate.partial", restart_key(man, config=snap, ranks=MPI.COMM_WORLD.size))

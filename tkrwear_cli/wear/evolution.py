@@ -187,7 +187,7 @@ def evolve(msh_path: Path, simulate: Callable[[Path], dict], make_law: Callable[
         raise TkrwearError("evolve: no geometry update intervals")
     ins, points = _Insert.read(msh_path)
     out_dir.mkdir(parents=True, exist_ok=True)
-    loop = {"points": points, "creep_total": np.zeros(len(points)), "states": {}, "records": [],
+    loop = {"points": points, "states": {}, "records": [],
             "done_mc": intervals[0][0], "carry": dict(carry or {})}
     saved = checkpoint.load() if checkpoint is not None else None
     if saved is not None:
@@ -242,7 +242,7 @@ def evolve(msh_path: Path, simulate: Callable[[Path], dict], make_law: Callable[
         n = len(loop["records"]) + 1
         rec.worn_msh = write_worn_msh(msh_path, new_points, out_dir / f"worn_{n:02d}.msh")
         write_stl(new_points, ins.tri_all, out_dir / f"worn_{n:02d}.stl")
-        loop.update(points=new_points, creep_total=loop["creep_total"] + depth_creep, done_mc=t1_mc,
+        loop.update(points=new_points, done_mc=t1_mc,
                     states={**loop["states"], **new_states})
         loop["records"].append(rec)
         if checkpoint is not None:
