@@ -83,6 +83,25 @@ def test_tray_loads_of_a_single_node_force():
     assert lo.friction_ie_torque_nmm == pytest.approx(10.0 * ft[1] + 5.0 * ft[0], rel=1e-12)
 
 
+def test_nested_solve_finds_the_root_on_a_coupled_ridge():
+    """The fallback of ForceControl._solve_once: R_IE = 0 on the curve psi = 4 + 0.9 (a + 1.5) and
+    h(a) = R_AP on it = -200 tanh(3 (a + 1.5)); both steep across the curve (6000 N mm/deg, 300 N/deg, the
+    worn AMK's slopes). The nested solve lands on the analytic root (-1.5 mm, 4 deg) within the tolerances."""
+    a0, p0 = -1.5, 4.0
+
+    def R(x):
+        a, psi = x
+        off = psi - (p0 + 0.9 * (a - a0))
+        return np.array([-200.0 * math.tanh(3.0 * (a - a0)) - 300.0 * off, -6000.0 * off])
+
+    tol = np.array([1.0, 20.0])
+    fc = object.__new__(ForceControl)
+    x = fc._solve_nested(R, np.array([-0.85, 3.1]), np.diag([-250.0, -6000.0]), tol)
+    assert np.all(np.abs(R(x)) <= tol)
+    assert x[0] == pytest.approx(a0, abs=tol[0] / 600.0 + 1e-9)
+    assert x[1] == pytest.approx(p0 + 0.9 * (x[0] - a0), abs=tol[1] / 6000.0 + 1e-9)
+
+
 def test_equilibrium_in_every_frame_from_the_written_fields(force_cycle, mesh):
     """R_AP and R_IE recomputed independently from the field arrays (pressure, shear traction) and the
     waveform: within the tolerance, or on a fold worth at most FOLD_KINEMATIC_TOL of motion."""

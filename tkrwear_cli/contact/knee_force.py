@@ -309,6 +309,9 @@ class ForceControl:
                 if not np.all(np.isfinite(r_new)) or np.max(np.abs(r_new) / tol) >= np.max(np.abs(r) / tol):
                     break
                 x = x_new
+        x_nested = self._solve_nested(R, x, J, tol)
+        if x_nested is not None and done(x_nested):
+            return result(x_nested)
         # a fold of the femur's equilibrium (R jumps across zero): the best point, if its residual is
         # worth at most FOLD_KINEMATIC_TOL of AP and IE motion at the chord stiffness
         best = min(seen, key=lambda k: float(np.max(np.abs(seen[k][0]) / tol)))  # seen holds finite residuals only
@@ -322,6 +325,36 @@ class ForceControl:
             f"{FOLD_KINEMATIC_TOL[1]} deg")
         err.best_pose = seen[best][1]
         raise err
+
+    def _solve_nested(self, R, x: np.ndarray, J: np.ndarray, tol: np.ndarray) -> np.ndarray | None:
+        """``(a, psi)`` of nested bracketed 1-D solves, or None where a bracket is not found.
+
+        Inner: ``psi*(a)`` with ``R_IE(a, psi*) = 0`` (:meth:`_solve_1d`); outer: ``a`` with
+        ``h(a) = R_AP(a, psi*(a)) = 0``, bracketed the same way. For a worn insert whose AP and IE
+        equilibria are strongly coupled (the condyle in its wear scar: ``R_AP`` changes by about
+        300 N per degree of IE) the chord and Gauss-Seidel iterations zig-zag along the ridge; the
+        roots of ``R_IE`` trace a curve on which ``h`` is continuous and decreasing (measured on the
+        AMK worn to 2.0 Mc under ISO 14243-1, frame 8). Tried only after the sweeps fail, so it
+        changes no frame they solve.
+        """
+        inner: dict = {}
+        last_psi = [float(x[1])]
+
+        def on_curve(a: float) -> np.ndarray:
+            if a not in inner:  # each inner solve starts from the last one's psi
+                inner[a] = self._solve_1d(R, np.array([a, last_psi[0]]), 1, J[1, 1], tol[1])
+                last_psi[0] = float(inner[a][1])
+            return inner[a]
+
+        def h(y):
+            xa = on_curve(float(y[0]))
+            return np.array([R(xa)[0], 0.0])
+
+        try:
+            a = self._solve_1d(h, x.copy(), 0, J[0, 0], tol[0])[0]
+            return on_curve(float(a))
+        except ConvergenceError:
+            return None
 
     def _fd_jacobian(self, R, x: np.ndarray, r: np.ndarray, f: int) -> np.ndarray:
         """Chord Jacobian of ``R`` at ``x`` over ``FD_STEP``, with restoring diagonal and positive determinant
