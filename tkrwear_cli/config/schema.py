@@ -130,6 +130,13 @@ class SolverSection(Section):
         True, description="knee gait with free femur ML: start a frame from the previous cycle's increment "
         "without evaluating the other predictors (docs/knee_gait.md)")
     line_search: Literal["bt", "basic", "l2"] = "bt"
+    linear: Literal["lu", "frozen_lu_gmres"] = Field(
+        "lu", description="deformable knee gait: linear solver of each Newton iteration; lu = MUMPS LU of the "
+        "current tangent, frozen_lu_gmres = GMRES preconditioned by the MUMPS LU of the step's first tangent "
+        "(fem/bordered.py)")
+    mumps_blr_tolerance: float = Field(
+        0.0, ge=0, lt=1e-2, description="deformable knee gait: MUMPS block low-rank dropping tolerance "
+        "(CNTL(7)); 0 = full-rank factors")
 
 
 class RunConfig(Section):
@@ -144,6 +151,14 @@ class RunConfig(Section):
     contact: ContactSection = ContactSection()
     mesh: MeshSection = MeshSection()
     solver: SolverSection = SolverSection()
+
+    @model_validator(mode="after")
+    def _knee_only_solver_settings(self):
+        s = self.solver
+        if s.linear != "lu" or s.mumps_blr_tolerance != 0.0:
+            raise ValueError("solver.linear / solver.mumps_blr_tolerance: read by the deformable knee gait only; "
+                             "the benchmark indentation uses PETSc SNES with LU (remove the keys)")
+        return self
 
     @model_validator(mode="after")
     def _mesh_fits(self):

@@ -21,6 +21,17 @@ change the active set, the full step overshoots in force and the next one comes 
 the right active set (a primal-dual active-set iteration), whereas halving from the
 overshoot creeps (measured on the knee gait: 15 -> 10 Newton iterations per frame).
 ``memory`` > 1 makes the Armijo test non-monotone (against the largest of the last merits).
+
+Linear solver (``linear``): ``"lu"`` factorises the current K at every Newton iteration and
+back-solves the 1 + m right-hand sides; ``"frozen_lu_gmres"`` keeps the MUMPS factors of an
+earlier tangent (factorised at the first iteration of each ``solve``) as the preconditioner of
+right-preconditioned GMRES on the current K (relative true residual ``KRYLOV_RTOL``); a solve
+that needs more than ``KRYLOV_REFACTOR_IT`` iterations, or fails, refactorises (the failing solve
+is repeated with the fresh factors). The sparsity never changes, so PETSc keeps MUMPS's symbolic
+analysis across iterations and frames in both modes (only the numeric factorisation is redone;
+benchmarks/knee_gait_speed.py counts both). ``blr_tolerance`` > 0 turns on MUMPS block low-rank
+factors (ICNTL(35) = 2, CNTL(7) = the tolerance): an approximate factorisation, the Newton's own
+residual test still decides convergence.
 """
 
 from __future__ import annotations
@@ -34,6 +45,15 @@ from dolfinx import fem
 from dolfinx.fem import petsc as fpetsc
 from mpi4py import MPI
 from petsc4py import PETSc
+
+#: the linear solvers of ``BorderedNewton`` (module docstring)
+LINEAR_SOLVERS = ("lu", "frozen_lu_gmres")
+#: frozen-LU GMRES: relative (unpreconditioned) residual of each linear solve
+KRYLOV_RTOL = 1e-10
+#: frozen-LU GMRES: a solve needing more iterations than this refactorises before the next one
+KRYLOV_REFACTOR_IT = 8
+#: frozen-LU GMRES: iteration cap of one solve (then: refactorise and repeat it)
+KRYLOV_MAX_IT = 40
 
 
 @dataclass(frozen=True)
@@ -59,12 +79,19 @@ class BorderedNewton:
     D : D[i][j], the UFL scalar form dG_i/dp_j (``None`` for zero).
     prefix : PETSc options prefix of the LU solver.
     before_assembly : called after ``u`` changes and before any assembly (material update).
+    linear : one of ``LINEAR_SOLVERS`` (module docstring).
+    blr_tolerance : MUMPS BLR dropping tolerance (CNTL(7)); 0 = full-rank factors.
     """
 
     def __init__(self, u: fem.Function, R, K, params: Sequence[fem.Constant], B, G, C, D, prefix: str, *,
                  before_assembly: Callable | None = None, weights: Sequence[float] | None = None,
                  max_param_step: float = 0.25, max_backtracks: int = 4, free_steps: int = 0,
-                 free_growth: float = 1e6, memory: int = 1):
+                 free_growth: float = 1e6, memory: int = 1, linear: str = "lu", blr_tolerance: float = 0.0):
+        if linear not in LINEAR_SOLVERS:
+            raise ValueError(f"linear = {linear!r}: not one of {LINEAR_SOLVERS}")
+        if not blr_tolerance >= 0.0:
+            raise ValueError(f"blr_tolerance = {blr_tolerance!r}: must be >= 0")
+        self.linear = linear
         self.u, self.params = u, list(params)
         self.m = len(self.params)
         self.comm = u.function_space.mesh.comm
@@ -88,14 +115,27 @@ class BorderedNewton:
         self.ksp = PETSc.KSP().create(self.comm)
         self.ksp.setOptionsPrefix(prefix)
         opts = PETSc.Options()
-        for k, v in {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
-                     "mat_mumps_icntl_24": 1, "mat_mumps_icntl_14": 200}.items():
+        o = {"pc_type": "lu", "pc_factor_mat_solver_type": "mumps", "mat_mumps_icntl_24": 1, "mat_mumps_icntl_14": 200}
+        if linear == "lu":
+            o["ksp_type"] = "preonly"
+        else:
+            o.update({"ksp_type": "gmres", "ksp_pc_side": "right", "ksp_norm_type": "unpreconditioned",
+                      "ksp_rtol": KRYLOV_RTOL, "ksp_atol": 0.0, "ksp_max_it": KRYLOV_MAX_IT,
+                      "ksp_gmres_restart": KRYLOV_MAX_IT, "ksp_error_if_not_converged": 0})
+        if blr_tolerance > 0.0:
+            o.update({"mat_mumps_icntl_35": 2, "mat_mumps_cntl_7": float(blr_tolerance)})
+        for k, v in o.items():
             opts[f"{prefix}{k}"] = v
         self.ksp.setOperators(self.A)
         self.ksp.setFromOptions()
+        self._stale = True  # the factors (if any) are not of a tangent of this solve
         #: cumulative wall time (s) by phase: residual (material update + vector assembly),
-        #: tangent (matrix and border assembly), factor_solve (LU and back-solves)
-        self.timing = {"residual": 0.0, "tangent": 0.0, "factor_solve": 0.0}
+        #: tangent (matrix and border assembly), factor_solve (LU factorisation and the 1 + m
+        #: solves); factorisation is the numeric-factorisation part of factor_solve
+        self.timing = {"residual": 0.0, "tangent": 0.0, "factor_solve": 0.0, "factorisation": 0.0}
+        #: cumulative counts: residual and tangent assemblies, numeric factorisations, linear
+        #: solves (1 + m per iteration) and Krylov iterations (frozen_lu_gmres)
+        self.counts = {"residuals": 0, "tangents": 0, "factorisations": 0, "linear_solves": 0, "krylov_iterations": 0}
 
     # ------------------------------------------------------------------ assembly helpers
     def _vec(self, vec, form):
@@ -115,6 +155,7 @@ class BorderedNewton:
         self._vec(self.b, self.R)
         g = np.array([self.scalar(f) for f in self.G]) - np.asarray(targets, float)
         self.timing["residual"] += time.perf_counter() - t0
+        self.counts["residuals"] += 1
         return self.b.norm(), g
 
     def merit(self, rn, g, mask=None) -> float:
@@ -163,18 +204,23 @@ class BorderedNewton:
             for v, f in zip(self.vC, self.C):
                 self._vec(v, f)
             D = np.array([[0.0 if f is None else self.scalar(f) for f in row] for row in self.D])
-            # -- one factorisation, 1 + m back-solves
+            # -- one factorisation (or the frozen one), 1 + m solves
             t1 = time.perf_counter()
             self.timing["tangent"] += t1 - t0
-            self.ksp.setOperators(self.A)
+            self.counts["tangents"] += 1
+            if it == 1 or self.linear == "lu":
+                self._stale = True  # lu: every iteration; frozen_lu_gmres: each solve's first
             self.b.scale(-1.0)
-            self.ksp.solve(self.b, self.z[0])
+            ok = self._linear_solve(self.b, self.z[0])
             self.b.scale(-1.0)
-            if self.ksp.getConvergedReason() < 0:
+            if not ok:
+                self.timing["factor_solve"] += time.perf_counter() - t1
                 return BorderedResult(False, it, rn, tuple(g), f"LU failed ({self.ksp.getConvergedReason()})")
             for j in range(self.m):
                 self.vB[j].scale(-1.0)
-                self.ksp.solve(self.vB[j], self.z[j + 1])
+                if not self._linear_solve(self.vB[j], self.z[j + 1]):
+                    self.timing["factor_solve"] += time.perf_counter() - t1
+                    return BorderedResult(False, it, rn, tuple(g), f"LU failed ({self.ksp.getConvergedReason()})")
             self.timing["factor_solve"] += time.perf_counter() - t1
             # -- Schur complement S = D + C Z, rhs = -(G - g) - C z0
             S = D.copy()
@@ -224,6 +270,36 @@ class BorderedNewton:
             merits.append(m_t)
         ok = rn <= tol_r and np.all(np.abs(g[act]) <= tol_g[act])
         return BorderedResult(bool(ok), max_it, rn, tuple(g), "converged" if ok else "max iterations")
+
+    def _factorise(self) -> None:
+        """Numeric MUMPS factorisation of the current ``A`` (the symbolic analysis is kept)."""
+        t = time.perf_counter()
+        self.ksp.getPC().setReusePreconditioner(False)
+        self.ksp.setOperators(self.A)
+        self.ksp.setUp()
+        self.ksp.getPC().setReusePreconditioner(self.linear != "lu")
+        self.timing["factorisation"] += time.perf_counter() - t
+        self.counts["factorisations"] += 1
+        self._stale = False
+
+    def _linear_solve(self, rhs, x) -> bool:
+        """x = K^-1 rhs with the configured linear solver; False when it failed."""
+        if self._stale:
+            self._factorise()
+        for attempt in range(2):
+            self.ksp.solve(rhs, x)
+            self.counts["linear_solves"] += 1
+            if self.linear == "lu":
+                return self.ksp.getConvergedReason() >= 0
+            n = self.ksp.getIterationNumber()
+            self.counts["krylov_iterations"] += n
+            if self.ksp.getConvergedReason() > 0:
+                if n > KRYLOV_REFACTOR_IT:
+                    self._stale = True  # refactorise before the next solve
+                return True
+            if attempt == 0:
+                self._factorise()  # the frozen factors no longer precondition K: refresh and repeat
+        return False
 
     def reduced_sensitivity(self, held: Sequence[int]):
         """Derivatives of the held equations and of the free unknowns along the equilibrium path.

@@ -57,7 +57,7 @@ def _implant_chain(cfg, run_dir: Path, imp: str, by_surface: dict, unworn: dict,
     """
     import shutil
 
-    from tkrwear_cli.stages.knee import knee_fields
+    from tkrwear_cli.stages.knee import gait_progress, knee_fields
     from tkrwear_cli.wear.evolution import evolve
     from tkrwear_cli.wear.identify import MatchedArchard, MatchedArchardParams
 
@@ -69,7 +69,7 @@ def _implant_chain(cfg, run_dir: Path, imp: str, by_surface: dict, unworn: dict,
         if Path(msh) == msh0:
             gaits.append({"cycles_run": unworn["meta"].get("cycles_run"), "wall_s": 0.0})
             return unworn["fields"]
-        fields, _, gait = knee_fields(cfg, msh, chain=chain, progress=progress, progress_every=10)
+        fields, _, gait = knee_fields(cfg, msh, chain=chain, progress=gp)
         gaits.append(gait)
         return fields
 
@@ -87,6 +87,10 @@ def _implant_chain(cfg, run_dir: Path, imp: str, by_surface: dict, unworn: dict,
     intervals = sorted({(a, b) for r in by_surface.values() for a, b, _ in r})
     ck = _chain_checkpoint(run_dir, cfg, imp, by_surface)
     saved = ck.load()
+    done = 0 if saved is None else sum(b <= saved["done_mc"] + 1e-9 for _, b in intervals)
+    # the first interval (the unworn insert) needs no gait run here
+    gp = gait_progress(progress, cfg, label=f"identify-k {imp}", unit="interval",
+                       runs=len(intervals) - max(done, 1))
     if saved is None:
         shutil.rmtree(ck.dir, ignore_errors=True)
     else:
@@ -186,8 +190,8 @@ def run_identify_k(run_dir: Path, measured_csv: Path, implant: str = "all", over
         progress("identify-k: unworn interval from the simulate stage (same gait configuration)")
     else:
         chain: dict = {}
-        fields, _, meta0 = knee_fields(cfg, run_dir / "mesh" / MESH_FILE, chain=chain, progress=progress,
-                                       progress_every=10)
+        fields, _, meta0 = knee_fields(cfg, run_dir / "mesh" / MESH_FILE, chain=chain,
+                                       progress=gait_progress(progress, cfg, label="identify-k unworn"))
         unworn.update(fields=fields, meta=meta0, state=chain.get("state"))
     meta = unworn["meta"]
     with building(run_dir, "identify-k") as tmp:

@@ -67,39 +67,43 @@ def check_solver_settings(cfg) -> None:
         require_displacement_control(cfg.gait, solver)
 
 
-def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict | None = None,
-                progress_every: int = 1):
+def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict | None = None):
     """Contact fields of one gait cycle on ``msh_path`` for the configured material.
 
+    ``progress``: a ``GaitProgress`` (a stage that runs several gait runs makes one for all of
+    them) or a plain callable receiving lines, wrapped in a one-run ``GaitProgress``; the
+    rigid-body fast path prints its own per-frame lines through ``progress.say``.
     ``checkpoint``: a ``GaitCheckpoint`` for the FE gait (resume after a stop); ignored by
     the rigid-body fast path, whose frames are independent.
     ``chain``: a dict carried from call to call on meshes of the same topology (the worn
     insert after each geometry update): the FE gait starts from ``chain["state"]`` when it
     is there (``run_knee_gait(warm_start=...)``) and leaves its final state in it.
     """
+    from tkrwear_cli.fem.knee.progress import GaitProgress
+
     check_solver_settings(cfg)
+    if progress is not None and not isinstance(progress, GaitProgress):
+        progress = gait_progress(progress, cfg)
     if cfg.material.is_rigid:
         from tkrwear_cli.contact.knee_rigid import simulate_knee_rigid
 
-        res = simulate_knee_rigid(cfg, msh_path, progress=progress if progress_every == 1 else None)
+        say = progress.say if progress is not None and progress.runs == 1 else None  # fast frames: one run only
+        res = simulate_knee_rigid(cfg, msh_path, progress=say)
         meta = dict(res.meta)
         meta.setdefault("backside", "none: the rigid-body fast path models the articular surface only")
         return {"articular": res.fields}, list(res.rows), {**meta, "wall_s": res.wall_s}
-    from tkrwear_cli.fem.knee import run_knee_gait
-
-    def report(rec):
-        if progress and (rec.frame % progress_every == 0 or rec.frame == 1):
-            progress(f"  cycle {rec.cycle} frame {rec.frame:3d} ({rec.percent:5.1f} %) F {rec.axial_force_n:7.1f} N "
-                     f"residual {rec.force_residual_n:.1e} N / {rec.moment_residual_nmm:.1e} N mm  "
-                     f"AP med/lat {rec.ap_micromotion_medial_um:6.1f}/{rec.ap_micromotion_lateral_um:6.1f} um  "
-                     f"Newton {rec.newton_iterations:2d}  {rec.wall_s:5.1f} s")
-
     from mpi4py import MPI
+
+    from tkrwear_cli.fem.knee import run_knee_gait
 
     t0 = time.perf_counter()
     rank = MPI.COMM_WORLD.rank
-    res = run_knee_gait(cfg, msh_path, progress=report if rank == 0 else None, checkpoint=checkpoint,
+    if progress is not None:
+        progress.start_run()
+    res = run_knee_gait(cfg, msh_path, progress=progress if rank == 0 else None, checkpoint=checkpoint,
                         warm_start=None if chain is None else chain.get("state"))
+    if progress is not None:
+        progress.end_run(len(res.cycles))
     if res.error is not None:
         raise res.error
     if chain is not None:
@@ -146,6 +150,14 @@ def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict
     fields["backside"]["cumulative_micromotion_um"] = cum
     meta["insert_stress"] = res.insert_stress  # arrays: the simulate stage writes and pops them
     return fields, rows, {**meta, "wall_s": time.perf_counter() - t0}
+
+
+def gait_progress(say, cfg, *, label: str = "simulate", runs: int = 1, unit: str = "run"):
+    """The ``GaitProgress`` of a stage that runs ``runs`` gait runs (``unit``s) of ``cfg``; lines to ``say``."""
+    from tkrwear_cli.fem.knee.progress import GaitProgress
+
+    return GaitProgress(say, cfg.gait.n_frames, label=label, runs=runs, unit=unit,
+                        cycles=min(2, cfg.gait.max_preconditioning_cycles))
 
 
 def write_gait_state(folder: Path, chain: dict, ranks: int = 1) -> Path | None:

@@ -77,12 +77,16 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
     progress(f"predict: {w.law}, {int(round(w.total_mc / w.update_mc))} geometry updates of {w.update_mc} Mc to "
              f"{w.total_mc} Mc, creep {'on' if w.creep else 'off'}, contact by {cfg.material.name}")
     conditions = condition_configs(run_dir, cfg, overrides or [])
+    from tkrwear_cli.stages.knee import gait_progress
+
+    gp = gait_progress(progress, cfg, label="predict", unit="update",
+                       runs=len(conditions) * int(round(w.total_mc / w.update_mc)))
     with building(run_dir, "predict") as tmp:
         rows, upd_rows, all_records, meta = [], [], {}, {}
         for cond, cfg_c in conditions.items():
             if len(conditions) > 1:
                 progress(f"predict: condition '{cond}'")
-            records, meta_c = _evolve_condition(run_dir, cfg_c, k_by_surface, cond, progress, t0)
+            records, meta_c = _evolve_condition(run_dir, cfg_c, k_by_surface, cond, progress, t0, gp)
             records = _move_worn(records, run_dir / PARTIAL / cond, tmp / "worn" / cond)
             meta = meta if cond != "default" else meta_c
             all_records[cond] = records
@@ -170,24 +174,27 @@ def _band(measured_csv: Path, pred_table, tmp: Path, progress) -> dict:
     return band
 
 
-def _evolve_condition(run_dir: Path, cfg, k_by_surface, cond: str, progress, t0):
+def _evolve_condition(run_dir: Path, cfg, k_by_surface, cond: str, progress, t0, gp):
     """The wear loop of one condition: the unworn interval from simulate where it matches, every worn
     insert warm-started from the last (same topology). Saved after every update in
     ``DIR/predict.partial/<cond>/`` and resumed from there after a stop. Returns the update records
-    and the solver meta."""
+    and the solver meta. ``gp``: the stage's ``GaitProgress`` (its expected runs drop by the updates
+    that need no gait run here)."""
     from tkrwear_cli.stages.knee import knee_fields, unworn_from_simulate
     from tkrwear_cli.wear.evolution import evolve, uniform_intervals
 
     chain, meta = {}, {}
     cached = unworn_from_simulate(run_dir, cfg)
     msh0 = run_dir / "mesh" / MESH_FILE
+    w = cfg.wear
+    intervals = uniform_intervals(w.update_mc, w.total_mc)
 
     def simulate(msh):
         if cached is not None and Path(msh) == msh0:
             chain["state"] = cached[2]
             meta.update({k: v for k, v in cached[1].items() if k != "frames"})
             return cached[0]
-        fields, _, m = knee_fields(cfg, msh, chain=chain, progress=progress, progress_every=10)
+        fields, _, m = knee_fields(cfg, msh, chain=chain, progress=gp)
         meta.update(m)
         return fields
 
@@ -196,16 +203,17 @@ def _evolve_condition(run_dir: Path, cfg, k_by_surface, cond: str, progress, t0)
         split = f", interval halved {rec.split_level}x to keep the mesh valid" if rec.split_level else ""
         progress(f"  update {rec.start_mc:.4g}-{rec.end_mc:.4g} Mc: {vols}{split} ({time.perf_counter() - t0:.0f} s)")
 
-    w = cfg.wear
     ck = _loop_checkpoint(run_dir, cfg, k_by_surface, cond)
     resumed = ck.load()
+    done = 0 if resumed is None else sum(b <= resumed["done_mc"] + 1e-9 for _, b in intervals)
+    gp.runs -= done + (1 if cached is not None and done == 0 else 0)
     if resumed is None:
         shutil.rmtree(ck.dir, ignore_errors=True)  # another run's or a stale loop
     else:
         progress(f"predict: condition '{cond}' resumed after {resumed['done_mc']:g} Mc ({ck.path})")
         chain.update(resumed["carry"]["chain"])
         meta.update(resumed["carry"]["meta"])
-    records = evolve(msh0, simulate, law_factory(w, cfg.contact, k_by_surface), uniform_intervals(w.update_mc, w.total_mc),
+    records = evolve(msh0, simulate, law_factory(w, cfg.contact, k_by_surface), intervals,
                      ck.dir, creep=w.creep, progress=on_update, checkpoint=ck, carry={"chain": chain, "meta": meta})
     return records, meta
 

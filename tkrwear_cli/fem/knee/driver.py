@@ -37,6 +37,7 @@ class CycleState:
     #: (backside, periphery) displacement at the start of the cycle: the micromotion reference
     u_ref: tuple | None = None
     timing0: dict = field(default_factory=dict)  #: the solver's timers at the start of the cycle (this process), s
+    counts0: dict = field(default_factory=dict)  #: the solver's counters at the start of the cycle (this process)
     #: insert stress fields of the cycle's chosen frames (``stress.StressSnapshots.take``), by frame index; rank 0
     stress: dict = field(default_factory=dict)
 
@@ -138,6 +139,7 @@ def _gait_cycles(model: KneeGaitModel, *, cfg: KneeRunConfig, frames: list, resu
             result.resumed_from = {"cycle": start_cycle + 1, "frame": (cs.next_frame if cs is not None else 0) + 1}
         if cs is not None:  # this process's solver timers start at zero
             cs.timing0 = {k: 0.0 for k in model.solver.timing}
+            cs.counts0 = {k: 0 for k in model.solver.counts}
 
     def save(cyc, cycle_state):
         if checkpoint is not None:
@@ -155,7 +157,7 @@ def _gait_cycles(model: KneeGaitModel, *, cfg: KneeRunConfig, frames: list, resu
         if cs is None:
             model.start_cycle_reference()
             cs = CycleState(states=[(model.u_old.x.array.copy(), list(model.par))], u_ref=model._u_ref,
-                            timing0=dict(model.solver.timing))
+                            timing0=dict(model.solver.timing), counts0=dict(model.solver.counts))
         model._u_ref = cs.u_ref
         per_frame, loads, recs, states = cs.per_frame, cs.loads, cs.recs, cs.states
         tc = time.perf_counter() - cs.elapsed_s
@@ -238,7 +240,8 @@ def _gait_cycles(model: KneeGaitModel, *, cfg: KneeRunConfig, frames: list, resu
             ap_max_medial_um=float(np.abs(apm).max()), ap_max_lateral_um=float(np.abs(apl).max()),
             ml_range_um=float(np.ptp(np.append(ml, 0))), ie_range_deg=float(np.ptp(np.append(ie, 0))),
             newton_iterations=n_cyc_it, wall_s=time.perf_counter() - tc,
-            time_split_s={k: v - cs.timing0.get(k, 0.0) for k, v in model.solver.timing.items()}))
+            time_split_s={k: v - cs.timing0.get(k, 0.0) for k, v in model.solver.timing.items()},
+            solver_counts={k: v - cs.counts0.get(k, 0) for k, v in model.solver.counts.items()}))
         if comm.rank == 0:
             result.fields = _field_arrays(model, per_frame, loads)
             result.cumulative_micromotion_mm = cum

@@ -93,7 +93,8 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
         self.solver = BorderedNewton(self.u, forms.R, forms.K, self.c_par[:m], forms.B[:m], forms.G[:m],
                                      forms.C[:m], [row[:m] for row in forms.D[:m]], prefix,
                                      before_assembly=self.qm.update, weights=[1.0, 1.0 / 20.0, 1.0][:m],
-                                     max_param_step=0.25, max_backtracks=4, free_steps=4)
+                                     max_param_step=0.25, max_backtracks=4, free_steps=4,
+                                     linear=cfg.solver.linear, blr_tolerance=cfg.solver.mumps_blr_tolerance)
         self._g3 = fem.form(forms.G[2])
         # -- output samplers
         self.s_art = SurfaceSampler.create(self.V1, ft, [SurfaceTag.ARTICULAR_MEDIAL, SurfaceTag.ARTICULAR_LATERAL])

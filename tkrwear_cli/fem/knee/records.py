@@ -69,6 +69,9 @@ class CycleSummary:
     wall_s: float
     #: wall time of the cycle by solver phase (s): residual, tangent, factor_solve (see BorderedNewton.timing)
     time_split_s: dict = field(default_factory=dict)
+    #: the solver's work in the cycle: residual / tangent assemblies, factorisations, linear solves,
+    #: Krylov iterations (see BorderedNewton.counts)
+    solver_counts: dict = field(default_factory=dict)
 
 
 @dataclass

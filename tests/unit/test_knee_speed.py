@@ -1,0 +1,106 @@
+"""Speed-ups of the deformable knee gait give the plain Newton + LU converged state (issue 13).
+
+A coarse P1 insert (h = 2.5 mm) through a short J2 load-unload sequence with AP and IE motion;
+each speed-up is run against the default (``solver.linear = "lu"``, full-rank MUMPS) and the
+records must agree to the Newton's tolerance (force residual 1e-6 F), the micromotion to 1e-6
+relative (plus 1e-6 um).
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+import dolfinx_solver  # noqa: F401  (before dolfinx)
+from tkrwear_cli.fem.knee import Kinematics, run_knee_gait
+
+from conftest import amk_config, insert_mesh
+
+FRAMES = [
+    (1, Kinematics(0.0, 800.0, 0.0, 0.0)),
+    (2, Kinematics(0.0, 2000.0, 0.0, 0.0)),
+    (3, Kinematics(4.0, 2000.0, -1.0, -2.0)),
+    (4, Kinematics(2.0, 900.0, -1.0, 0.0)),
+]
+
+
+def _cfg(**solver):
+    return amk_config(mesh={"size_contact_mm": 2.5}, material={"name": "j2"}, solver=solver)
+
+
+@pytest.fixture(scope="module")
+def mesh(tmp_path_factory):
+    return insert_mesh(tmp_path_factory, _cfg())
+
+
+@pytest.fixture(scope="module")
+def plain(mesh):
+    from tkrwear_cli.fem.knee.progress import GaitProgress
+
+    lines = []
+    gp = GaitProgress(lines.append, len(FRAMES), cycles=1)
+    res = run_knee_gait(_cfg(), mesh, frames=FRAMES, cycles=1, progress=gp)
+    res.lines, res.progress = lines, gp
+    return res
+
+
+def _same_state(a, b, rtol=1e-6):
+    assert a.error is None and b.error is None, (a.error, b.error)
+    assert len(a.records) == len(b.records) == len(FRAMES)
+    for ra, rb in zip(a.records, b.records):
+        F = ra.axial_force_n
+        assert abs(ra.force_residual_n) <= 1e-6 * F and abs(rb.force_residual_n) <= 1e-6 * F
+        for k in ("ap_micromotion_medial_um", "ap_micromotion_lateral_um", "ml_micromotion_um"):
+            va, vb = getattr(ra, k), getattr(rb, k)
+            assert abs(va - vb) <= rtol * abs(va) + 1e-6, (k, ra.frame, va, vb)
+        for k in ("depth_medial_mm", "depth_lateral_mm", "medial_force_n", "max_pressure_backside_mpa"):
+            va, vb = getattr(ra, k), getattr(rb, k)
+            assert abs(va - vb) <= rtol * abs(va) + 1e-6, (k, ra.frame, va, vb)
+    ca, cb = np.asarray(a.cumulative_micromotion_mm), np.asarray(b.cumulative_micromotion_mm)
+    assert np.allclose(ca, cb, rtol=rtol, atol=1e-9 + rtol * ca.max())
+
+
+def test_frozen_lu_gmres_gives_the_lu_state_with_fewer_factorisations(mesh, plain):
+    fast = run_knee_gait(_cfg(linear="frozen_lu_gmres"), mesh, frames=FRAMES, cycles=1)
+    _same_state(plain, fast)
+    cp, cf = plain.cycles[0].solver_counts, fast.cycles[0].solver_counts
+    assert cp["factorisations"] == cp["tangents"]  # lu: one factorisation per Newton iteration
+    assert cf["factorisations"] < cf["tangents"] and cf["krylov_iterations"] > 0
+
+
+def test_gait_progress_counts_runs_cycles_and_a_shrinking_time_left():
+    """Two runs of two 4-frame cycles at 1 s per frame: the stage's time left counts down to 0."""
+    from types import SimpleNamespace
+
+    from tkrwear_cli.fem.knee.progress import GaitProgress, format_duration
+
+    lines, now = [], [0.0]
+    gp = GaitProgress(lines.append, 4, label="predict", runs=2, unit="update", cycles=2, clock=lambda: now[0])
+    for _ in range(2):
+        gp.start_run()
+        for cyc in (1, 2):
+            for f in range(1, 5):
+                now[0] += 1.0
+                gp(SimpleNamespace(cycle=cyc, frame=f, percent=25.0 * f, axial_force_n=1000.0, newton_iterations=3,
+                                   wall_s=1.0, ap_micromotion_medial_um=1.0, ap_micromotion_lateral_um=1.0))
+        gp.end_run(2)
+    stage = [h[2] for h in gp.history]
+    assert stage == [float(15 - k) for k in range(16)]
+    assert [h[1] for h in gp.history[:4]] == [3.0, 2.0, 1.0, 0.0]
+    assert "predict update 1/2 cycle 1 frame   1/4" in lines[0] and "~15 s (predict)" in lines[0]
+    assert "update 2/2" in lines[-1] and format_duration(3725) == "1 h 02 min"
+
+
+
+def test_the_gait_prints_every_frame_with_a_finite_shrinking_eta(plain):
+    """The stages' progress callback on the real gait (the plain run's lines)."""
+    import re
+
+    pat = re.compile(r"simulate cycle 1 frame +(\d)/4 .* Newton +(\d+) .* elapsed (.+?), left ~(.+?) \(cycle\), "
+                     r"~(.+?) \(simulate\)")
+    hits = [m.groups() for m in map(pat.search, plain.lines) if m]
+    assert [int(h[0]) for h in hits] == [1, 2, 3, 4], plain.lines
+    assert [int(h[1]) for h in hits] == [r.newton_iterations for r in plain.records]
+    left = [h[2] for h in plain.progress.history]
+    assert all(math.isfinite(x) and x >= 0 for x in left) and left[-1] == 0.0 and left[0] > 0
+    assert left[2] < left[0], left
