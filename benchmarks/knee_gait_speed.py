@@ -16,7 +16,8 @@ benchmarks/out/knee_gait_speed.{csv,md}; nothing is asserted. The ISO 14243-3 wa
 14 % of the cycle is an approximation (docs/loading.md), and the AMK dimensions are assumptions
 (docs/geometry.md).
 
-Usage: ``python knee_gait_speed.py [--ranks 1,2] [--configs lu,frozen_lu_gmres] [low medium ...]``;
+Usage: ``python knee_gait_speed.py [--ranks 1,2] [--configs lu,frozen_lu_gmres] [low medium h2.5 ...]``
+(``hX``: ``mesh.size_contact_mm = X``, e.g. h2.5 the tests' coarse mesh);
 ``--worker LEVEL CONFIG OUT.json`` is the MPI-parallel part that the main process starts.
 """
 
@@ -68,7 +69,10 @@ def worker(level: str, config: str, out: str) -> None:
             "error": None if res.error is None else str(res.error), "dofs": res.dofs, "total_s": total,
             "seating_s": sum(s["wall_s"] for s in res.seating), "peak_rss_mib": rss, "ranks": comm.size,
             "events": {k: {"count": v["count"], "time": v["time"]} for k, v in ev.items()},
-            "cycles": [c.__dict__ for c in res.cycles]}))
+            "cycles": [c.__dict__ for c in res.cycles],
+            "frames": [{"cycle": f.cycle, "frame": f.frame, "percent": f.percent, "force_n": f.axial_force_n,
+                        "newton_iterations": f.newton_iterations, "cutbacks": f.cutbacks, "predictor": f.predictor}
+                       for f in res.records]}))
 
 
 def _rows(level: str, config: str, r: dict) -> list[dict]:
@@ -102,7 +106,8 @@ def main(levels, ranks_list, configs):
     for level in levels:
         run = RUNS / f"knee_speed_{level}"
         if not (run / "mesh" / "manifest.json").is_file():
-            tkrwear("mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", run, "--set", f'mesh.level="{level}"',
+            size = [f"mesh.size_contact_mm={level[1:]}"] if level.startswith("h") else [f'mesh.level="{level}"']
+            tkrwear("mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", run, "--set", size[0],
                     "--set", f"gait.n_frames={FRAMES}")
         for ranks in ranks_list:
             for config in configs:
@@ -119,9 +124,9 @@ def main(levels, ranks_list, configs):
             "--set", 'material.name="rigid_j2rb"', "--set", f"gait.n_frames={FRAMES}")
     tkrwear("simulate", "--run", run)
     s = summary(run)
-    rows.append({**{k: float("nan") if isinstance(v, float) else v for k, v in rows[0].items()},
+    rows.append({**{k: float("nan") if isinstance(v, (int, float)) else v for k, v in rows[0].items()},
                  "config": "rigid_j2rb fast path (articular only)", "level": "low", "dofs": 0, "ranks": 1, "cycle": 1,
-                 "s_per_cycle": s["wall_s"], "load_1min": os.getloadavg()[0], "error": ""})
+                 "frames": FRAMES, "s_per_cycle": s["wall_s"], "load_1min": os.getloadavg()[0], "error": ""})
     comments = [machine_note(),
                 "AMK dovetail, J2 (seed Table 3), CoCr tray mu 0.04, ISO 14243-3 (approximate beyond 14 %), "
                 f"{FRAMES} frames per cycle; cycle 1 = preconditioning (seated start, force-matching / secant "

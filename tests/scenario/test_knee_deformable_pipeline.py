@@ -1,6 +1,7 @@
 """The knee pipeline on the deformable J2 insert, coarse mesh: mesh -> simulate (stop, resume) -> identify-k -> predict."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -46,14 +47,20 @@ def test_deformable_knee_gait_through_the_cli(tmp_path):
                                or float(l.split(",")[3]) <= 1.0) + "\n")
     res = tk("identify-k", "--run", r, "--measured", early, "--implant", "mean")
     assert "unworn interval from the simulate stage" in res.stdout + res.stderr
+    # issue 13: every frame of the worn insert's gait, with the time left (one interval needs a gait run)
+    frames = re.findall(r"identify-k mean interval 1/1 cycle \d frame +(\d+)/12 .* left ~.+ \(cycle\)", res.stdout)
+    assert frames[:12] == [str(k) for k in range(1, 13)], res.stdout
     k = json.loads((r / "identify-k/summary.json").read_text())
     assert k["material"] == "j2" and len(k["rows"]) == 4
     for row in k["rows"]:
         assert abs(row["predicted_mm3"] - row["measured_mm3"]) <= 0.015 * row["measured_mm3"] + 1e-12, row
     assert 0 < k["k_backside_mean"] and 0 < k["k_articular_mean"] < 1e-5
     # predict on the J2 fields: both surfaces worn, volume accounting, worn inserts chained
-    tk("predict", "--run", r, "--measured", early, "--set", "wear.update_mc=0.5",
-       "--set", "wear.total_mc=1.0")
+    pr = tk("predict", "--run", r, "--measured", early, "--set", "wear.update_mc=0.5",
+            "--set", "wear.total_mc=1.0")
+    frames = re.findall(r"predict update 1/1 cycle \d frame +(\d+)/12 .* ~(.+?) \(predict\)", pr.stdout)
+    assert [f for f, _ in frames[:12]] == [str(k) for k in range(1, 13)], pr.stdout
+    assert frames[-1][1] == "0 s", frames
     p = json.loads((r / "predict/summary.json").read_text())
     for surface in ("articular", "backside"):
         rows = [x for x in p["intervals"] if x["surface"] == surface]

@@ -83,7 +83,8 @@ class GaitProgress:
         eta_stage = left_stage * self.frame_s / self.frames_done
         elapsed = self.clock() - self.t0
         self.history.append((elapsed, eta_cycle, eta_stage))
-        run = f" {self.unit} {self.run}/{max(self.runs, self.run)}" if max(self.runs, self.run) > 1 else ""
+        n = max(self.runs, self.run)
+        run = f" {self.unit} {self.run}/{n}" if self.unit != "run" or n > 1 else ""
         self.say(f"  {self.label}{run} cycle {rec.cycle} frame {rec.frame:3d}/{self.frames} ({rec.percent:5.1f} %) "
                  f"F {rec.axial_force_n:7.1f} N  AP med/lat {rec.ap_micromotion_medial_um:6.1f}/"
                  f"{rec.ap_micromotion_lateral_um:6.1f} um  Newton {rec.newton_iterations:2d}  {rec.wall_s:5.1f} s  "
