@@ -11,7 +11,7 @@ frame (load-independent), s per iteration and per cycle, the phase shares (resid
 the 1 + m solves, factorisation = its numeric-factorisation part), peak RSS (max over ranks),
 MUMPS symbolic analyses against numeric factorisations of the whole run (PETSc log events) and
 the headline results (AP micromotion, cumulative backside micromotion). ``load_1min`` is the
-1-minute load average at the end of the configuration's run. Writes
+1-minute load average at the end of the configuration's run (the other engineers' jobs share the cores). Writes
 benchmarks/out/knee_gait_speed.{csv,md}; nothing is asserted. The ISO 14243-3 waveform beyond
 14 % of the cycle is an approximation (docs/loading.md), and the AMK dimensions are assumptions
 (docs/geometry.md).
@@ -68,6 +68,7 @@ def worker(level: str, config: str, out: str) -> None:
         Path(out).write_text(json.dumps({
             "error": None if res.error is None else str(res.error), "dofs": res.dofs, "total_s": total,
             "seating_s": sum(s["wall_s"] for s in res.seating), "peak_rss_mib": rss, "ranks": comm.size,
+            "load_1min": os.getloadavg()[0],
             "events": {k: {"count": v["count"], "time": v["time"]} for k, v in ev.items()},
             "cycles": [c.__dict__ for c in res.cycles],
             "frames": [{"cycle": f.cycle, "frame": f.frame, "percent": f.percent, "force_n": f.axial_force_n,
@@ -96,7 +97,7 @@ def _rows(level: str, config: str, r: dict) -> list[dict]:
             "s_numeric_run": ev["MatLUFactorNum"]["time"],
             "ap_max_medial_um": c["ap_max_medial_um"], "ap_max_lateral_um": c["ap_max_lateral_um"],
             "cumulative_peak_um": c["peak_cumulative_um"], "seating_s": r["seating_s"],
-            "load_1min": os.getloadavg()[0], "error": r["error"] or ""})
+            "load_1min": r["load_1min"], "error": r["error"] or ""})
     return rows
 
 
