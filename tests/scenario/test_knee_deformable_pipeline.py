@@ -58,9 +58,11 @@ def test_deformable_knee_gait_through_the_cli(tmp_path):
     # predict on the J2 fields: both surfaces worn, volume accounting, worn inserts chained
     pr = tk("predict", "--run", r, "--measured", early, "--set", "wear.update_mc=0.5",
             "--set", "wear.total_mc=1.0")
-    frames = re.findall(r"predict update 1/1 cycle \d frame +(\d+)/12 .* ~(.+?) \(predict\)", pr.stdout)
-    assert [f for f, _ in frames[:12]] == [str(k) for k in range(1, 13)], pr.stdout
-    assert frames[-1][1] == "0 s", frames
+    frames = re.findall(r"predict update 1/1 cycle \d frame +(\d+)/12 .* left ~(.+?) \(cycle\), ~(\d+) s \(predict\)",
+                        pr.stdout)
+    assert [f[0] for f in frames[:12]] == [str(k) for k in range(1, 13)], pr.stdout
+    # the cycle's time left reaches 0 at its last frame; the stage's shrinks (it counts 2 cycles per gait run)
+    assert frames[11][1] == "0 s" and int(frames[11][2]) < int(frames[0][2]), frames
     p = json.loads((r / "predict/summary.json").read_text())
     for surface in ("articular", "backside"):
         rows = [x for x in p["intervals"] if x["surface"] == surface]
