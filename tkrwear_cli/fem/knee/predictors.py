@@ -118,6 +118,9 @@ class Predictors:
             if step_len is not None and setter(step_len):
                 cands[name] = (self.u.x.array.copy(), [float(c.value) for c in self.c_par])
         self.u.x.array[:] = self.u_old.x.array
+        # the geometric and force starts keep the ML position of the last candidate set above (the
+        # secant's extrapolation when there is one): resetting it to the committed one cost 16.2
+        # against 12.0 Newton iterations per frame in a J2 first cycle at h 2.5 mm (docs/knee_gait.md)
         self.predict_depths(kin)
         cands["geometric"] = (self.u.x.array.copy(), [float(c.value) for c in self.c_par])
         if self.match_force_depths(kin):
