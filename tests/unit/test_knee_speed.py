@@ -68,6 +68,12 @@ def test_frozen_lu_gmres_gives_the_lu_state_with_fewer_factorisations(mesh, plai
     assert cf["factorisations"] < cf["tangents"] and cf["krylov_iterations"] > 0
 
 
+
+def test_mumps_blr_gives_the_lu_state(mesh, plain):
+    """``solver.mumps_blr_tolerance``: the approximate factors change no converged figure beyond 1e-6."""
+    _same_state(plain, run_knee_gait(_cfg(mumps_blr_tolerance=1e-8), mesh, frames=FRAMES, cycles=1))
+
+
 def test_gait_progress_counts_runs_cycles_and_a_shrinking_time_left():
     """Two runs of two 4-frame cycles at 1 s per frame: the stage's time left counts down to 0."""
     from types import SimpleNamespace
