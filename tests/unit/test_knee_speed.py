@@ -35,7 +35,7 @@ def mesh(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def plain(mesh):
-    from tkrwear_cli.fem.knee.progress import GaitProgress
+    from tkrwear_cli.io.progress import GaitProgress
 
     lines = []
     gp = GaitProgress(lines.append, len(FRAMES), cycles=1)
@@ -78,7 +78,7 @@ def test_gait_progress_counts_runs_cycles_and_a_shrinking_time_left():
     """Two runs of two 4-frame cycles at 1 s per frame: the stage's time left counts down to 0."""
     from types import SimpleNamespace
 
-    from tkrwear_cli.fem.knee.progress import GaitProgress, format_duration
+    from tkrwear_cli.io.progress import GaitProgress, format_duration
 
     lines, now = [], [0.0]
     gp = GaitProgress(lines.append, 4, label="predict", runs=2, unit="update", cycles=2, clock=lambda: now[0])

@@ -79,7 +79,7 @@ def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict
     insert after each geometry update): the FE gait starts from ``chain["state"]`` when it
     is there (``run_knee_gait(warm_start=...)``) and leaves its final state in it.
     """
-    from tkrwear_cli.fem.knee.progress import GaitProgress
+    from tkrwear_cli.io.progress import GaitProgress
 
     check_solver_settings(cfg)
     if progress is not None and not isinstance(progress, GaitProgress):
@@ -154,7 +154,7 @@ def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict
 
 def gait_progress(say, cfg, *, label: str = "simulate", runs: int = 1, unit: str = "run"):
     """The ``GaitProgress`` of a stage that runs ``runs`` gait runs (``unit``s) of ``cfg``; lines to ``say``."""
-    from tkrwear_cli.fem.knee.progress import GaitProgress
+    from tkrwear_cli.io.progress import GaitProgress
 
     return GaitProgress(say, cfg.gait.n_frames, label=label, runs=runs, unit=unit,
                         cycles=min(2, cfg.gait.max_preconditioning_cycles))
