@@ -59,13 +59,17 @@ class BorderedNewton:
     D : D[i][j], the UFL scalar form dG_i/dp_j (``None`` for zero).
     prefix : PETSc options prefix of the LU solver.
     before_assembly : called after ``u`` changes and before any assembly (material update).
+    scalar_terms : optional ``f(p) -> (s, dS)``: terms of the equations that depend on the scalar
+        unknowns alone (no field integral; e.g. a spring on a parameter), ``s`` (m,) added to
+        ``G`` and ``dS`` (m, m) to ``D``. None: no such terms.
     """
 
     def __init__(self, u: fem.Function, R, K, params: Sequence[fem.Constant], B, G, C, D, prefix: str, *,
                  before_assembly: Callable | None = None, weights: Sequence[float] | None = None,
                  max_param_step: float = 0.25, max_backtracks: int = 4, free_steps: int = 0,
-                 free_growth: float = 1e6, memory: int = 1):
+                 free_growth: float = 1e6, memory: int = 1, scalar_terms: Callable | None = None):
         self.u, self.params = u, list(params)
+        self.scalar_terms = scalar_terms
         self.m = len(self.params)
         self.comm = u.function_space.mesh.comm
         self.R, self.K = fem.form(R), fem.form(K)
@@ -108,12 +112,26 @@ class BorderedNewton:
         """The assembled scalar ``form`` summed over all ranks."""
         return self.comm.allreduce(fem.assemble_scalar(form), MPI.SUM)
 
+    def functionals(self) -> np.ndarray:
+        """G_i at the current (u, p), the ``scalar_terms`` included (no ``before_assembly``)."""
+        g = np.array([self.scalar(f) for f in self.G])
+        if self.scalar_terms is not None:
+            g = g + self.scalar_terms(np.array([float(c.value) for c in self.params]))[0]
+        return g
+
+    def border_matrix(self) -> np.ndarray:
+        """D_ij = dG_i/dp_j at the current (u, p), the ``scalar_terms`` included."""
+        D = np.array([[0.0 if f is None else self.scalar(f) for f in row] for row in self.D])
+        if self.scalar_terms is not None:
+            D = D + self.scalar_terms(np.array([float(c.value) for c in self.params]))[1]
+        return D
+
     def residuals(self, targets) -> tuple[float, np.ndarray]:
         """(|R|, G - g) at the current (u, p); runs ``before_assembly`` first."""
         t0 = time.perf_counter()
         self.hook()
         self._vec(self.b, self.R)
-        g = np.array([self.scalar(f) for f in self.G]) - np.asarray(targets, float)
+        g = self.functionals() - np.asarray(targets, float)
         self.timing["residual"] += time.perf_counter() - t0
         return self.b.norm(), g
 
@@ -162,7 +180,7 @@ class BorderedNewton:
                 self._vec(v, f)
             for v, f in zip(self.vC, self.C):
                 self._vec(v, f)
-            D = np.array([[0.0 if f is None else self.scalar(f) for f in row] for row in self.D])
+            D = self.border_matrix()
             # -- one factorisation, 1 + m back-solves
             t1 = time.perf_counter()
             self.timing["tangent"] += t1 - t0

@@ -285,4 +285,23 @@ def restraint_force(ap_mm: float | np.ndarray, ie_deg: float | np.ndarray,
     return (float(f) if f.ndim == 0 else f), (float(m) if m.ndim == 0 else m)
 
 
+
+def restraint_stiffness(ap_mm: float, ie_deg: float,
+                        restraint: SoftTissueRestraint = DEFAULT_RESTRAINT) -> tuple[float, float]:
+    """Derivatives of :func:`restraint_force`: ``(dF_AP/du, dT_IE/dtheta)`` (N/mm, N mm/deg).
+
+    .. math::
+
+        \\frac{dF_{AP}}{du} = -k_{AP}\\,[|u| > g_{AP}], \\qquad
+        \\frac{dT_{IE}}{d\\theta} = -k_{IE}\\,[|\\theta| > g_{IE}]
+
+    (the springs are piecewise linear; at the edge of a free zone, ``|u| = g > 0``, the free side's
+    slope 0 is taken; without a free zone, ``g = 0``, the spring's slope everywhere).
+    """
+    def slope(x, k, g):
+        return -float(k) if (g == 0.0 or abs(float(x)) > g) else 0.0
+
+    return (slope(ap_mm, restraint.ap_stiffness_n_per_mm, restraint.ap_free_mm),
+            slope(ie_deg, restraint.ie_stiffness_nmm_per_deg, restraint.ie_free_deg))
+
 WAVEFORMS: dict[str, Callable[..., Waveform]] = {"iso14243_3": iso14243_3, "iso14243_1": iso14243_1}

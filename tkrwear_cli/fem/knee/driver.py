@@ -11,7 +11,7 @@ from mpi4py import MPI
 from tkrwear_cli.config.knee import KneeRunConfig
 from tkrwear_cli.errors import ConvergenceError
 from tkrwear_cli.fem.knee.checkpoint import GaitCheckpoint
-from tkrwear_cli.fem.knee.kinematics import CHANNELS, Kinematics, gait_frames
+from tkrwear_cli.fem.knee.kinematics import Kinematics, gait_frames, kinematics_at
 from tkrwear_cli.fem.knee.model import KneeGaitModel
 from tkrwear_cli.fem.knee.records import CycleSummary, FrameRecord, KneeGaitResult, _field_arrays
 from tkrwear_cli.fem.knee.stress import StressSnapshots, frame_indices
@@ -50,6 +50,23 @@ class CycleState:
         return cls(**d)
 
 
+def balance(model: KneeGaitModel, kin: Kinematics, solved: Kinematics, loads) -> dict:
+    """The frame's AP / IE balance keys (``contact.knee_force.balance_row``: the fast path's columns).
+
+    ``loads`` are ``model.tray_loads()`` of the converged frame; under force control the residuals
+    ``R_AP = F_AP + F_r + F_contact`` and ``R_IE = T_IE + T_r + T_contact`` are recomputed there from
+    the assembled contact loads and ``restraint_force`` (independent of the solver's own G4, G5).
+    """
+    from tkrwear_cli.contact.knee_force import TrayLoads, balance_row
+    from tkrwear_cli.contact.rigid_pose import FemurPose
+
+    pose = FemurPose(solved.flexion_deg, solved.ap_displacement_mm, solved.ie_rotation_deg)
+    row = balance_row(TrayLoads(loads[0], loads[2], loads[1], loads[3]), pose,
+                      kin.ap_force_n if model.force_control else None,
+                      kin.ie_torque_nmm if model.force_control else None, model.restraint)
+    return {k: float(v) for k, v in row.items()}
+
+
 def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cycles: int | None = None,
                   progress=None, *, frames: list | None = None, seat_steps: int = 3, degree: int = 1,
                   model: KneeGaitModel | None = None, checkpoint: GaitCheckpoint | None = None,
@@ -80,8 +97,7 @@ def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cyc
     n_frames = n_frames or cfg.gait.n_frames
     fr = frames if frames is not None else gait_frames(cfg, n_frames)
     if frames is None:  # seat at the 0 % frame of the cycle
-        w0 = gait_cycle(cfg.gait, n_frames).at(0.0)
-        kin0 = Kinematics(*(float(w0[c]) for c in CHANNELS))
+        kin0 = kinematics_at(gait_cycle(cfg.gait, n_frames), 0.0)
     else:  # seat at neutral kinematics with 10 % of the first frame's load
         kin0 = Kinematics(0.0, fr[0][1].axial_force_n * 0.1, 0.0, 0.0)
     model = model or KneeGaitModel(cfg, msh_path, degree=degree)
@@ -96,14 +112,15 @@ def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cyc
     if saved is not None:
         return _gait_cycles(model, cfg=cfg, frames=fr, result=res, cycles=cycles, progress=progress,
                             checkpoint=checkpoint, saved=saved)
-    # -- seating: interference ramp and load ramp at the 0 % kinematics
+    # -- seating: interference ramp and load ramp at the 0 % kinematics (force control: AP force and IE
+    #    torque ramped with the axial force)
     model.kin = Kinematics(kin0.flexion_deg, 0.0, kin0.ap_displacement_mm, kin0.ie_rotation_deg)
     model.commit(model.kin)
     for k in range(1, seat_steps + 1):
         t0 = time.perf_counter()
         s = k / seat_steps
         goal = Kinematics(kin0.flexion_deg, max(s, 0.05) * kin0.axial_force_n, kin0.ap_displacement_mm,
-                          kin0.ie_rotation_deg)
+                          kin0.ie_rotation_deg, s * kin0.ap_force_n, s * kin0.ie_torque_nmm)
         ok, nit, nsub, cuts, br, _ = model.advance(goal, ramp=s)
         res.seating.append({"step": k, "ramp": s, "load_n": goal.axial_force_n, "converged": ok,
                             "iterations": nit, "wall_s": time.perf_counter() - t0})
@@ -176,7 +193,7 @@ def _gait_cycles(model: KneeGaitModel, *, cfg: KneeRunConfig, frames: list, resu
                 model.kin = kin
                 par_keep = model.par
                 model.par = [float(c.value) for c in model.c_par]
-                out = (model.forces(), model.frame_fields(kin_start, par_start, ua0, ub0),
+                out = (model.forces(), model.tray_loads(), model.frame_fields(kin_start, par_start, ua0, ub0),
                        snaps.take(model) if i in stress_at else None)
                 model.kin, model.par = kin_keep, par_keep
                 return out
@@ -190,16 +207,17 @@ def _gait_cycles(model: KneeGaitModel, *, cfg: KneeRunConfig, frames: list, resu
                     f"{kin.flexion_deg:.2f} deg) did not converge after {cfg.solver.max_cutbacks} cut-backs "
                     f"({br.reason}); frames before it are kept")
                 return result
-            (fm, fl, ftray, g3), ff, stress = meas
+            (fm, fl, ftray, g3), tray_ld, ff, stress = meas
             if stress is not None:
                 cs.stress[i] = stress
             stats = comm.bcast(ff["_stats"] if ff else None, root=0)
             fz = fm + fl
             g1, g2 = br.g_residuals[:2]
+            solved = model.kin  # under force control: the AP displacement and IE rotation found
             rec = FrameRecord(
                 cycle=cyc + 1, frame=i + 1, percent=pct, flexion_deg=kin.flexion_deg,
-                axial_force_n=kin.axial_force_n, ap_displacement_mm=kin.ap_displacement_mm,
-                ie_rotation_deg=kin.ie_rotation_deg, depth_medial_mm=model.par[0],
+                axial_force_n=kin.axial_force_n, ap_displacement_mm=solved.ap_displacement_mm,
+                ie_rotation_deg=solved.ie_rotation_deg, depth_medial_mm=model.par[0],
                 depth_lateral_mm=model.par[1], ml_translation_mm=model.par[2], ml_force_residual_n=float(g3),
                 femur_force_n=fz, force_residual_n=float(g1),
                 moment_residual_nmm=float(g2), residual_norm_n=float(br.residual_norm), tray_force_n=ftray,
@@ -210,7 +228,7 @@ def _gait_cycles(model: KneeGaitModel, *, cfg: KneeRunConfig, frames: list, resu
                 ie_micromotion_deg=stats["ie_deg"],
                 max_plastic_strain=comm.allreduce(model.qm.max_equivalent_plastic_strain(), MPI.MAX),
                 newton_iterations=nit, substeps=nsub, cutbacks=cuts, wall_s=time.perf_counter() - t0,
-                predictor=model.last_predictor)
+                predictor=model.last_predictor, **balance(model, kin, solved, tray_ld))
             recs.append(rec)
             result.records.append(rec)
             states.append((model.u_old.x.array.copy(), list(model.par)))

@@ -3,7 +3,8 @@
 Penalty contact with vertex quadrature on the contact facets, active below a gap of ``G_ACT``,
 regularised Coulomb friction on the slip increment since the last converged (sub)step (the
 contact of the package docstring). ``build_forms`` gives the weak residual, its Jacobian and
-the border terms of the bordered Newton on (u, d_medial, d_lateral, t_x).
+the border terms of the bordered Newton on (u, d_medial, d_lateral, t_x) and, under ISO 14243-1
+force control, the femur's AP translation and IE rotation (:func:`build_forms`).
 """
 
 from __future__ import annotations
@@ -53,8 +54,11 @@ def _tray_gap_ufl(piece, X, ramp, interference):
 class KneeForms:
     """The forms of ``build_forms``: UFL for the bordered Newton, compiled force functionals.
 
-    The border unknowns are p = (d_medial, d_lateral, t_x) (mm), the femur equations G1
-    (vertical force, N), G2 (moment about the AP load line, N mm) and G3 (ML force, N).
+    The border unknowns are p = (d_medial, d_lateral, t_x) (mm) and, under force control, the
+    femur's AP translation t_y (mm) and IE rotation psi (rad); the femur equations G1 (vertical
+    force, N), G2 (moment about the AP load line, N mm), G3 (ML force, N) and, under force control,
+    G4 (AP contact force on the tray, N) and G5 (IE contact moment on the tray about the stem
+    axis, N mm); see :func:`build_forms`.
     """
 
     R: object  #: weak residual of the insert (N), UFL
@@ -66,6 +70,9 @@ class KneeForms:
     fz_forms: list  #: compiled vertical contact force on the femur of each condyle (medial, lateral), N
     tray_fz: object  #: compiled vertical force of the tray (backside + locks) on the insert, N
     tray_by_tag: dict  #: the tray pieces that have facets on the mesh, by facet tag
+    #: compiled (AP force N, friction part N, IE torque N mm, friction part N mm) of the articular contact on
+    #: the tray + insert (``contact.knee_force.TrayLoads``), both protocols
+    tray_loads: tuple = ()
 
 
 def build_forms(model, ft) -> KneeForms:
@@ -75,7 +82,26 @@ def build_forms(model, ft) -> KneeForms:
     ``qm``, ``condyles`` and ``tray_pieces``, the pose constants (``c_psi, c_phi, c_ty`` now and
     ``c_psi0, c_phi0, c_ty0`` at the last converged state), the border unknowns ``c_par`` and
     ``c_par0``, the interference ramp ``c_ramp``, ``interference``, ``k_n``, ``mu_a``, ``mu_b``,
-    ``eps`` and ``x_load``; ``ft`` are the facet tags. Changes nothing on the model.
+    ``eps``, ``x_load``, ``z_load`` and ``force_control``; ``ft`` are the facet tags. Changes nothing
+    on the model.
+
+    With ``t`` the traction of the condyle on the insert (N/mm^2, tray frame; the force on the femur is
+    ``-t``) and X the deformed position:
+
+    * G1 = int -t_z (vertical force on the femur);
+    * G2 = int [(X_x - x_load)(-t_z) - (X_z - z_load)(-t_x)]: minus the moment about +y of the full
+      contact force on the femur (normal and friction) about the AP load line (x = x_load, z = z_load).
+      Until issue 16 it held the vertical forces only, int (X_x - x_load)(-t_z); the friction's ML part
+      now enters with its lever arm. With the femur's ML force in equilibrium (free ML, G3 = 0) the
+      result does not depend on z_load; under fixed ML it does (z_load: assumption, see the model);
+    * G3 = int -t_x (ML force on the femur);
+    * G4 = int e_y . R_z(-psi) t (AP force of the contact on the tray in the world AP axis: the tray is
+      at IE = -psi relative to the femur, ``contact.knee_force.tray_loads``);
+    * G5 = int (X_x t_y - X_y t_x) (IE moment of the contact on the tray about the stem axis, +z).
+
+    Under force control t_y (``c_par[3]``) and psi (``c_par[4]``) are border unknowns (``ufl.variable``,
+    exact derivatives in B, D); under displacement control they are the pose constants ``c_ty``,
+    ``c_psi`` and G4, G5 are outputs only.
     """
     msh, comm = model.msh, model.comm
     mu_a, mu_b, eps = model.mu_a, model.mu_b, model.eps
@@ -84,30 +110,45 @@ def build_forms(model, ft) -> KneeForms:
     X = ufl.SpatialCoordinate(msh) + model.u
     v, du = ufl.TestFunction(model.V), ufl.TrialFunction(model.V)
     u, u_old = model.u, model.u_old
+    force = bool(model.force_control)
     dvar = [ufl.variable(c) for c in model.c_par]
     tx, tx0 = dvar[2], model.c_par0[2]
-    # -- femur: G1 vertical force, G2 moment about the AP load line, G3 ML force (free ML)
-    F_c, B_d, B_x = 0, [], 0
-    G = [0, 0, 0]
-    D = [[0, 0, 0] for _ in range(3)]
+    if force:
+        ty, psi, ty0, psi0 = dvar[3], dvar[4], model.c_par0[3], model.c_par0[4]
+    else:
+        ty, psi, ty0, psi0 = model.c_ty, model.c_psi, model.c_ty0, model.c_psi0
+    n_p = len(dvar)
+    # -- femur: G1 vertical force, G2 moment about the AP load line, G3 ML force (free ML),
+    #    G4 / G5 AP force / IE moment on the tray
+    F_c, B = 0, [0] * n_p
+    G = [0] * 5
+    D = [[0] * n_p for _ in range(5)]
     fz_forms = []
+    ap_t = ap_f = ie_t = ie_f = 0
     for j, cond in enumerate(model.condyles):
         dsj = ds(int(cond.acts_on))
-        g, n = cond.gap_ufl(X, model.c_psi, model.c_phi, model.c_ty, dvar[j], tx)
-        xi = cond.to_femur_ufl(X, model.c_psi, model.c_phi, model.c_ty, dvar[j], tx)
-        dc = X - cond.to_world_ufl(xi, model.c_psi0, model.c_phi0, model.c_ty0, model.c_par0[j], tx0)
+        g, n = cond.gap_ufl(X, psi, model.c_phi, ty, dvar[j], tx)
+        xi = cond.to_femur_ufl(X, psi, model.c_phi, ty, dvar[j], tx)
+        dc = X - cond.to_world_ufl(xi, psi0, model.c_phi0, ty0, model.c_par0[j], tx0)
         t = _penalty_traction(g, n, u, u_old, dc, model.k_n, mu_a, eps)
+        tn = _penalty_traction(g, n, u, u_old, dc, model.k_n, 0.0, eps)  # normal part (outputs)
         F_c = F_c - ufl.inner(t, v) * dsj
-        B_d.append(-ufl.inner(ufl.diff(t, dvar[j]), v) * dsj)
-        B_x = B_x - ufl.inner(ufl.diff(t, tx), v) * dsj
         fz = -t[2]
-        integrands = (fz, (X[0] - model.x_load) * fz, -t[0])
+        ap = -ufl.sin(psi) * t[0] + ufl.cos(psi) * t[1]
+        ie = X[0] * t[1] - X[1] * t[0]
+        integrands = (fz, (X[0] - model.x_load) * fz - (X[2] - model.z_load) * (-t[0]), -t[0], ap, ie)
+        mine = [j, 2, 3, 4] if force else [j, 2]  # the border unknowns this condyle's pose reads
+        for k in mine:
+            B[k] = B[k] - ufl.inner(ufl.diff(t, dvar[k]), v) * dsj
         for i, q in enumerate(integrands):
             G[i] = G[i] + q * dsj
-            D[i][j] = ufl.diff(q, dvar[j]) * dsj
-            D[i][2] = D[i][2] + ufl.diff(q, tx) * dsj
+            for k in mine:
+                D[i][k] = D[i][k] + ufl.diff(q, dvar[k]) * dsj
         fz_forms.append(fem.form(fz * dsj))
-    B = [*B_d, B_x]
+        ap_t, ie_t = ap_t + ap * dsj, ie_t + ie * dsj
+        ap_f = ap_f + (-ufl.sin(psi) * (t[0] - tn[0]) + ufl.cos(psi) * (t[1] - tn[1])) * dsj
+        ie_f = ie_f + (X[0] * (t[1] - tn[1]) - X[1] * (t[0] - tn[0])) * dsj
+    loads = tuple(fem.form(f) for f in (ap_t, ap_f, ie_t, ie_f))
     # -- tray (fixed: rigid increment zero)
     zero = ufl.as_vector([0.0, 0.0, 0.0])
     tray_fz = 0
@@ -127,4 +168,5 @@ def build_forms(model, ft) -> KneeForms:
     K = ufl.inner(ufl.dot(tangent_matrix(model.qm.C_q), strain_mandel(du)), strain_mandel(v)) * dx \
         + ufl.derivative(F_c, u, du)
     C = [ufl.derivative(Gi, u, v) for Gi in G]
-    return KneeForms(R=R, K=K, B=B, G=G, C=C, D=D, fz_forms=fz_forms, tray_fz=tray_fz_form, tray_by_tag=tray_by_tag)
+    return KneeForms(R=R, K=K, B=B, G=G, C=C, D=D, fz_forms=fz_forms, tray_fz=tray_fz_form, tray_by_tag=tray_by_tag,
+                     tray_loads=loads)

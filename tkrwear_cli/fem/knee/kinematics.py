@@ -1,8 +1,9 @@
 """Relative knee motion and rigid-body poses of the femur (the pose of the package docstring).
 
-``Kinematics`` holds one (sub)step in ISO 14243-3 channels, ``PosedCondyle`` places a condyle
-at 0 deg / zero offset by (psi, phi, ty, depth, tx) in UFL (forms) or NumPy (measurements),
-``gait_frames`` gives the frames of a cycle.
+``Kinematics`` holds one (sub)step in ISO 14243-3 channels (and, under ISO 14243-1 force control,
+the applied AP force and IE torque), ``PosedCondyle`` places a condyle at 0 deg / zero offset by
+(psi, phi, ty, depth, tx) in UFL (forms) or NumPy (measurements), ``gait_frames`` gives the frames
+of a cycle.
 """
 
 from __future__ import annotations
@@ -17,16 +18,25 @@ from tkrwear_cli.config.knee import KneeRunConfig
 from tkrwear_cli.geometry.rotations import rx, rz
 
 CHANNELS = ("flexion_deg", "axial_force_n", "ap_displacement_mm", "ie_rotation_deg")
+#: the channels of a force-controlled (ISO 14243-1) frame
+FORCE_CHANNELS = ("flexion_deg", "axial_force_n", "ap_force_n", "ie_torque_nmm")
 
 
 @dataclass(frozen=True)
 class Kinematics:
-    """Relative knee motion of one (sub)step in ISO 14243-3 channels (tray relative to femur)."""
+    """Relative knee motion of one (sub)step in ISO 14243-3 channels (tray relative to femur).
+
+    Under force control (ISO 14243-1) ``ap_force_n`` (N, on the tray along +y) and ``ie_torque_nmm``
+    (N mm, on the tray about +z) are the applied loads, and ``ap_displacement_mm`` /
+    ``ie_rotation_deg`` the solved (committed) or starting values of the AP / IE unknowns.
+    """
 
     flexion_deg: float
     axial_force_n: float
     ap_displacement_mm: float
     ie_rotation_deg: float
+    ap_force_n: float = 0.0
+    ie_torque_nmm: float = 0.0
 
     def lerp(self, other: "Kinematics", f: float) -> "Kinematics":
         return Kinematics(*((1 - f) * a + f * b for a, b in zip(asdict(self).values(), asdict(other).values())))
@@ -87,15 +97,23 @@ class PosedCondyle:
         return X - self.to_world_np(xi, *pose_old)
 
 
+def kinematics_at(w, percent: float) -> Kinematics:
+    """The ``Kinematics`` of waveform ``w`` at ``percent`` of the cycle.
+
+    Displacement control: the four ISO 14243-3 channels. Force control: flexion, axial force and
+    the applied AP force and IE torque; AP displacement and IE rotation are 0 (the solver's
+    unknowns, started from the last committed state).
+    """
+    vals = w.at(percent % 100.0)
+    if w.control == "force":
+        fl, fa, fap, tie = (float(vals[c]) for c in FORCE_CHANNELS)
+        return Kinematics(fl, fa, 0.0, 0.0, fap, tie)
+    return Kinematics(*(float(vals[c]) for c in CHANNELS))
+
+
 def gait_frames(cfg: KneeRunConfig, n_frames: int) -> list[tuple[float, Kinematics]]:
     """(percent, Kinematics) of frames 1..n of a cycle (the last one is 100 % = 0 %)."""
-    from tkrwear_cli.loading.cycle import gait_cycle, require_displacement_control
+    from tkrwear_cli.loading.cycle import gait_cycle
 
-    require_displacement_control(cfg.gait, "the deformable knee gait")
     w = gait_cycle(cfg.gait, n_frames)  # gait.waveform or gait.csv_path, with the test-condition factors
-    out = []
-    for k in range(1, n_frames + 1):
-        p = 100.0 * k / n_frames
-        vals = w.at(p % 100.0)
-        out.append((p, Kinematics(*(float(vals[c]) for c in CHANNELS))))
-    return out
+    return [(100.0 * k / n_frames, kinematics_at(w, 100.0 * k / n_frames)) for k in range(1, n_frames + 1)]

@@ -66,7 +66,7 @@ class Measures:
         best = None
         for j, cond in enumerate(self.condyles):
             pose_new = self.pose(self.kin, j)
-            pose_old = (kin_start.psi, kin_start.phi, kin_start.ty, par_start[j], par_start[2])
+            pose_old = self.pose(kin_start, j, par_start)
             dc = cond.rigid_increment_np(X, pose_old, pose_new)
             st = contact_law(self.k_n, self.mu_a, self.eps).nodal_state(
                 X, ua - u_art0, lambda Y: cond.gap_np(Y, *pose_new), dc)

@@ -42,14 +42,14 @@ class FreeMLSearch:
         """
         sol, held, tgt = self.solver, [2], self._targets(kin)
         tol, budget = tols["tol_g"][2], tols["max_it"]
-        loose = {**tols, "tol_r": ML_SEARCH_TOL * F, "tol_g": [ML_SEARCH_TOL * F] * 3}
+        loose = {**tols, "tol_r": ML_SEARCH_TOL * F, "tol_g": [ML_SEARCH_TOL * F] * sol.m}
         total = 0
 
         def newton(opts, cap=None, **kw):  # one bordered Newton within the (sub)step's iteration budget
             nonlocal total
             left = budget - total
             if left <= 0:
-                return BorderedResult(False, 0, float("nan"), (float("nan"),) * 3, "iteration budget spent")
+                return BorderedResult(False, 0, float("nan"), (float("nan"),) * sol.m, "iteration budget spent")
             r = sol.solve(tgt, **{**opts, "max_it": min(cap or left, left)}, **kw)
             total += r.iterations
             return r

@@ -6,6 +6,9 @@ committed state (commit, revert, checkpoint state) and the (sub)step solve with 
 
 from __future__ import annotations
 
+import math
+from dataclasses import replace
+
 import numpy as np
 from dolfinx import fem
 from mpi4py import MPI
@@ -21,6 +24,8 @@ from tkrwear_cli.fem.quadrature_material import QuadratureMaterial
 from tkrwear_cli.fem.surface import SurfaceSampler
 from tkrwear_cli.contact.rigid_parts import femoral_component, tray
 from tkrwear_cli.geometry.tags import SurfaceTag
+from tkrwear_cli.loading.cycle import control_of, gait_restraint
+from tkrwear_cli.loading.iso14243 import restraint_force, restraint_stiffness
 from tkrwear_cli.materials.registry import make_material
 
 LOCK_TAGS = (SurfaceTag.LOCK_DOVETAIL_MEDIAL, SurfaceTag.LOCK_DOVETAIL_LATERAL, SurfaceTag.LOCK_PIN,
@@ -74,9 +79,16 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
         # pose constants: now (psi, phi, ty) and at the last converged state
         self.c_psi, self.c_phi, self.c_ty = C(0), C(0), C(0)
         self.c_psi0, self.c_phi0, self.c_ty0 = C(0), C(0), C(0)
+        #: ISO 14243-1 force control (gait.waveform): the femur's AP translation and IE rotation are unknowns
+        self.force_control = control_of(cfg.gait) == "force"
+        #: the soft-tissue restraint of force control (assumed values, docs/loading.md), else None
+        self.restraint = gait_restraint(cfg.gait) if self.force_control else None
         #: the bordered unknowns: medial and lateral condyle depth (mm, down), femur ML translation (mm, + medial)
-        self.c_par = [C(0), C(0), C(0)]
-        self.c_par0 = [C(0), C(0), C(0)]
+        #: and, under force control, the femur's AP translation t_y (mm, = -AP displacement of the tray) and
+        #: rotation psi about z (rad, = -IE rotation of the tray)
+        n_par = 5 if self.force_control else 3
+        self.c_par = [C(0) for _ in range(n_par)]
+        self.c_par0 = [C(0) for _ in range(n_par)]
         self.c_depth = self.c_par[:2]
         self.c_ramp = C(1.0)
         self.condyles = [PosedCondyle(c) for c in femoral_component(cfg, 0.0, (0.0, 0.0, 0.0))]
@@ -84,16 +96,28 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
         self.interference = float(cfg.lock.interference_mm)
         W = cfg.tray.tray_ml_width_mm
         self.x_load = cfg.gait.axial_offset_medial_fraction * W
+        #: height of the AP load line (mm): the femur's flexion axis (assumption: the simulator loads the femur
+        #: there); enters G2 through the femur's ML contact force only, which vanishes under free ML
+        self.z_load = float(self.condyles[0].A[2])
 
         forms = build_forms(self, ft)
         self._fz_forms, self._tray_fz, self.tray_by_tag = forms.fz_forms, forms.tray_fz, forms.tray_by_tag
+        self._tray_loads = forms.tray_loads
         #: ML of the femur: "free" (ISO 14243-3; third unknown, G3 = 0) or "fixed" at t_x = 0
         self.ml_free = cfg.gait.femur_ml == "free"
-        m = 3 if self.ml_free else 2
-        self.solver = BorderedNewton(self.u, forms.R, forms.K, self.c_par[:m], forms.B[:m], forms.G[:m],
-                                     forms.C[:m], [row[:m] for row in forms.D[:m]], prefix,
-                                     before_assembly=self.qm.update, weights=[1.0, 1.0 / 20.0, 1.0][:m],
-                                     max_param_step=0.25, max_backtracks=4, free_steps=4)
+        #: the solver's unknowns / equations, as indices into c_par / forms.G: depths, ML if free, AP and IE
+        #: under force control (G4 = -F_AP - F_r, G5 = -T_IE - T_r: the tray's AP / IE balance)
+        self.idx = [0, 1] + ([2] if self.ml_free else []) + ([3, 4] if self.force_control else [])
+        ix = self.idx
+        w = {0: 1.0, 1: 1.0 / 20.0, 2: 1.0, 3: 1.0, 4: 1.0 / 20.0}
+        cap = {0: 0.25, 1: 0.25, 2: 0.25, 3: 0.25, 4: 0.01}  # mm; psi in rad (0.01 rad = 0.57 deg)
+        self.solver = BorderedNewton(self.u, forms.R, forms.K, [self.c_par[k] for k in ix], [forms.B[k] for k in ix],
+                                     [forms.G[i] for i in ix], [forms.C[i] for i in ix],
+                                     [[forms.D[i][k] for k in ix] for i in ix], prefix,
+                                     before_assembly=self.qm.update, weights=[w[k] for k in ix],
+                                     max_param_step=[cap[k] for k in ix] if self.force_control else 0.25,
+                                     max_backtracks=4, free_steps=4,
+                                     scalar_terms=self.restraint_terms if self.force_control else None)
         self._g3 = fem.form(forms.G[2])
         # -- output samplers
         self.s_art = SurfaceSampler.create(self.V1, ft, [SurfaceTag.ARTICULAR_MEDIAL, SurfaceTag.ARTICULAR_LATERAL])
@@ -102,7 +126,8 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
         self.u1 = fem.Function(self.V1)
         self._setup_points()
         self.kin = None  # committed kinematics
-        self.par = [0.0, 0.0, 0.0]  # committed (depth medial, depth lateral, femur ML translation), mm
+        #: committed (depth medial, depth lateral, femur ML translation) (mm) [, femur AP (mm), femur IE (rad)]
+        self.par = [0.0] * n_par
         self.u_prev = fem.Function(self.V)  # the state before the last committed step (secant predictor)
         self.par_prev = None
         self._step_len = None
@@ -113,10 +138,44 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
         self.start_residuals = None  # (|R|, G - g) of the last predicted start, when evaluated
         self.hint_preferred = True  # the hint is this geometry's own previous cycle (prefer_cycle_predictor)
 
+    # ------------------------------------------------------------------ force control
+    def restraint_terms(self, p):
+        """The restraint's part of the AP / IE equations at the solver's unknowns ``p`` (bordered ``scalar_terms``).
+
+        G4 holds ``F_r(a)`` with a = -t_y (tray AP, mm) and G5 ``T_r(theta)`` with theta = -psi (tray IE, deg),
+        :func:`~tkrwear_cli.loading.iso14243.restraint_force`; their derivatives are
+        dF_r/dt_y = -F_r'(a) and dT_r/dpsi = -(180/pi) T_r'(theta) (:func:`restraint_stiffness`).
+        """
+        m = len(self.idx)
+        s, dS = np.zeros(m), np.zeros((m, m))
+        i3, i4 = self.idx.index(3), self.idx.index(4)
+        a, theta = -float(p[i3]), -math.degrees(float(p[i4]))
+        f_r, t_r = restraint_force(a, theta, self.restraint)
+        k_a, k_t = restraint_stiffness(a, theta, self.restraint)
+        s[i3], s[i4] = f_r, t_r
+        dS[i3, i3], dS[i4, i4] = -k_a, -math.degrees(1.0) * k_t
+        return s, dS
+
+    def solved_kinematics(self, kin: Kinematics, par=None) -> Kinematics:
+        """``kin`` with the AP displacement and IE rotation of ``par`` (default: the current unknowns) under
+        force control; ``kin`` itself under displacement control."""
+        if not self.force_control:
+            return kin
+        p = [float(c.value) for c in self.c_par] if par is None else par
+        return replace(kin, ap_displacement_mm=-p[3], ie_rotation_deg=-math.degrees(p[4]))
+
+    def tray_loads(self):
+        """(AP force N, its friction part N, IE torque N mm, its friction part N mm) of the articular contact on
+        the tray + insert at the current state (``contact.knee_force.TrayLoads``; read before commit)."""
+        return tuple(self.comm.allreduce(fem.assemble_scalar(f), MPI.SUM) for f in self._tray_loads)
+
     # ------------------------------------------------------------------ state
     def pose(self, kin: Kinematics, j: int, par=None):
-        """(psi, phi, ty, depth_j, tx) of condyle j at ``kin`` with ``par`` (default: committed)."""
+        """(psi, phi, ty, depth_j, tx) of condyle j at ``kin`` with ``par`` (default: committed); under force
+        control psi and ty are the unknowns ``par[4]``, ``par[3]``."""
         p = self.par if par is None else par
+        if self.force_control:
+            return (p[4], kin.phi, p[3], p[j], p[2])
         return (kin.psi, kin.phi, kin.ty, p[j], p[2])
 
     def set_target(self, kin: Kinematics):
@@ -152,8 +211,8 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
             self._step_len = float(step_len)
         self.u_old.x.array[:] = self.u.x.array
         self.qm.commit()
-        self.kin = kin
         self.par = [float(c.value) for c in self.c_par]
+        self.kin = kin = self.solved_kinematics(kin, self.par)
         self.c_psi0.value, self.c_phi0.value, self.c_ty0.value = kin.psi, kin.phi, kin.ty
         for c0, d in zip(self.c_par0, self.par):
             c0.value = d
@@ -190,7 +249,14 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
         return sampler.sample(self.u1)
 
     def _targets(self, kin):
-        return [kin.axial_force_n, 0.0, 0.0][:self.solver.m]
+        """Targets of the solver's equations: F, 0 (moment), 0 (ML), -F_AP, -T_IE (R_AP = G4 + F_AP, ...)."""
+        t = [kin.axial_force_n, 0.0, 0.0, -kin.ap_force_n, -kin.ie_torque_nmm]
+        return [t[i] for i in self.idx]
+
+    def equation_tolerances(self, F_scale: float) -> list:
+        """|G_i - g_i| bounds: 1e-6 F (N), 2e-5 F (N mm), ML_TOL F (N), ML_TOL F (AP, N), 2e-5 F (IE, N mm)."""
+        t = [1e-6 * F_scale, 2e-5 * F_scale, ML_TOL * F_scale, ML_TOL * F_scale, 2e-5 * F_scale]
+        return [t[i] for i in self.idx]
 
     def solve(self, kin: Kinematics, ramp: float | None = None, step_len: float | None = None):
         self.set_target(kin)
@@ -200,7 +266,7 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
         self.last_predictor = self.predict(kin, step_len)
         s = self.cfg.solver
         F_scale = max(kin.axial_force_n, 100.0)
-        tols = dict(tol_r=1e-6 * F_scale, tol_g=[1e-6 * F_scale, 2e-5 * F_scale, ML_TOL * F_scale][:self.solver.m],
+        tols = dict(tol_r=1e-6 * F_scale, tol_g=self.equation_tolerances(F_scale),
                     max_it=s.max_newton_iterations, on_singular=self.recontact_step)
         if not self.ml_free:
             return self.solver.solve(self._targets(kin), **tols)

@@ -35,7 +35,7 @@ class Predictors:
         """Depths (and, with free ML, the ML position) that meet the border equations with u held.
 
         Newton on the border unknowns alone with D = dG/dp (surface functionals only, no
-        cell work): G1 = F, G2 = 0 and, with free ML, G3 = 0. The penalty force at the held
+        cell work): G1 = F, G2 = 0, with free ML G3 = 0 and under force control the AP / IE balance. The penalty force at the held
         deformed surface then carries the new load over a realistic patch, so the first full
         Newton step is not a point-load step. Starts from the geometric predictor; a condyle
         without force is lowered to its first contact. Returns whether the equations were
@@ -45,13 +45,13 @@ class Predictors:
         m = sol.m
         tgt = np.asarray(self._targets(kin))
         F = max(kin.axial_force_n, 100.0)
-        tol = np.array([1e-3, 2e-2, 1e-3])[:m] * F
-        cap = np.array([0.05, 0.05, 0.1])[:m]
+        tol = np.array([[1e-3, 2e-2, 1e-3, 1e-3, 2e-2][i] for i in self.idx]) * F
+        cap = np.array([[0.05, 0.05, 0.1, 0.1, 0.005][i] for i in self.idx])
         for _ in range(max_it):
-            g = np.array([sol.scalar(f) for f in sol.G]) - tgt
+            g = sol.functionals() - tgt
             if np.all(np.abs(g) <= tol):
                 return True
-            D = np.array([[sol.scalar(f) for f in row] for row in sol.D])
+            D = sol.border_matrix()
             live = np.abs(np.diag(D)) > 1e-9 * max(np.abs(D).max(initial=0.0), 1e-300)
             dp = np.zeros(m)
             if live.all():
@@ -63,7 +63,7 @@ class Predictors:
                 for j in range(2):
                     dp[j] = -g[0] / D[0, j] / 2 if live[j] else 0.005
             dp = np.clip(dp, -cap, cap)
-            for c, d in zip(self.c_par, dp):
+            for c, d in zip(sol.params, dp):
                 c.value = float(c.value) + float(d)
         return False
 

@@ -48,9 +48,28 @@ class FrameRecord:
     cutbacks: int
     wall_s: float
     predictor: str = ""  #: the Newton start taken for the frame's last sub-step (see ``KneeGaitModel.predict``)
+    # -- the AP / IE balance of the tray (the fast path's ``contact.knee_force.balance_row`` keys; docs/fields.md)
+    tray_contact_ap_force_n: float | None = None  #: AP force of the articular contact on the tray (+y, N)
+    tray_friction_ap_force_n: float | None = None  #: its friction part (N)
+    tray_contact_ie_torque_nmm: float | None = None  #: IE moment of the contact on the tray about the stem axis (N mm)
+    tray_friction_ie_torque_nmm: float | None = None  #: its friction part (N mm)
+    #: force control only (None otherwise): the applied loads, the restraint's, and R_AP, R_IE
+    applied_ap_force_n: float | None = None
+    applied_ie_torque_nmm: float | None = None
+    restraint_ap_force_n: float | None = None
+    restraint_ie_torque_nmm: float | None = None
+    ap_force_residual_n: float | None = None
+    ie_torque_residual_nmm: float | None = None
 
     def summary(self) -> dict:
-        return dict(self.__dict__)
+        """The record as a dict; the force-control keys only when set (docs/fields.md)."""
+        return {k: v for k, v in self.__dict__.items() if v is not None or k not in _OPTIONAL}
+
+
+#: FrameRecord keys left out of ``summary`` while None (older pickles, or not computed)
+_OPTIONAL = ("tray_contact_ap_force_n", "tray_friction_ap_force_n", "tray_contact_ie_torque_nmm",
+             "tray_friction_ie_torque_nmm", "applied_ap_force_n", "applied_ie_torque_nmm", "restraint_ap_force_n",
+             "restraint_ie_torque_nmm", "ap_force_residual_n", "ie_torque_residual_nmm")
 
 
 @dataclass
