@@ -45,12 +45,12 @@ def check_solver_settings(cfg) -> None:
       plane and lock faces, the rigid-body fast path has no tray);
     * ``cad.femur_mesh``: honoured by the rigid-body fast path only (the deformable gait's femur is
       the analytic condyle pair);
-    * a force-controlled ``gait.waveform`` (ISO 14243-1): honoured by the rigid-body fast path (AP and IE
-      by equilibrium, docs/knee_rigid.md); the deformable gait drives the femur by displacement.
     * ``gait.stress_frames_percent`` (a list): the rigid-body fast path has no insert stress.
-    """
-    from tkrwear_cli.loading.cycle import require_displacement_control
 
+    A force-controlled ``gait.waveform`` (ISO 14243-1) is honoured by both solvers (AP and IE by
+    equilibrium with the restraint: docs/knee_rigid.md, docs/knee_gait.md); its refusals of
+    ``gait.ie_rotation_scale`` / ``gait.ap_displacement_scale`` are those of ``loading.cycle.gait_cycle``.
+    """
     cad = cfg.cad
     solver = "the rigid-body fast path" if cfg.material.is_rigid else "the deformable knee gait"
     if cad is not None and cad.tray_mesh:
@@ -63,8 +63,6 @@ def check_solver_settings(cfg) -> None:
         raise TkrwearError(f"gait.stress_frames_percent = {cfg.gait.stress_frames_percent}: the rigid-body fast path "
                            f"has no deformable insert and writes no stress fields; remove the key or use a deformable "
                            f"material (material.name = 'j2')")
-    if not cfg.material.is_rigid:
-        require_displacement_control(cfg.gait, solver)
 
 
 def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict | None = None,
@@ -141,11 +139,33 @@ def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict
                    "residual); fixed: held at 0 (max_ml_force_residual_n is the ML reaction that holds it)",
         "micromotion_note": "AP/ML = range over the last cycle of the insert's motion at the seed 3.3.1 points "
                             "relative to the tray; cumulative = sliding summed over frames in contact",
+        **_control_meta(cfg, rows),
     }
     fields = {s: dict(f) for s, f in res.fields.items()}
     fields["backside"]["cumulative_micromotion_um"] = cum
     meta["insert_stress"] = res.insert_stress  # arrays: the simulate stage writes and pops them
     return fields, rows, {**meta, "wall_s": time.perf_counter() - t0}
+
+
+def _control_meta(cfg, rows: list[dict]) -> dict:
+    """The FE gait's control-mode keys (the fast path's ``contact.knee_force.control_meta`` names where they apply):
+    ``control``, AP / IE ranges of the last cycle; under force control the restraint and the largest residuals."""
+    from dataclasses import asdict
+
+    from tkrwear_cli.loading.cycle import control_of, gait_restraint
+
+    ap = [r["ap_displacement_mm"] for r in rows]
+    ie = [r["ie_rotation_deg"] for r in rows]
+    meta = {"control": control_of(cfg.gait), "ap_range_mm": [min(ap), max(ap)], "ie_range_deg": [min(ie), max(ie)]}
+    if meta["control"] != "force":
+        return meta
+    return {**meta, "restraint": asdict(gait_restraint(cfg.gait)),
+            "max_ap_force_residual_n": max(abs(r["ap_force_residual_n"]) for r in rows),
+            "max_ie_torque_residual_nmm": max(abs(r["ie_torque_residual_nmm"]) for r in rows),
+            "force_control_note": "AP displacement and IE rotation of the femur found per frame as unknowns of the "
+                                  "bordered Newton: applied AP force and IE torque + soft-tissue restraint + articular "
+                                  "contact (friction included) = 0 on the tray (docs/knee_gait.md); the restraint values "
+                                  "are assumptions (docs/loading.md)"}
 
 
 def write_gait_state(folder: Path, chain: dict, ranks: int = 1) -> Path | None:

@@ -56,8 +56,8 @@ def run_mesh(config_path: Path, run_dir: Path, overrides: list[str] | None = Non
 
 def _check_knee_inputs(cfg) -> None:
     """Before gmsh runs: the waveform (``gait.csv_path`` read and range-checked), the settings the
-    knee solver cannot honour (a CAD tray, a CAD femur on the deformable gait, a force-controlled
-    waveform) and a CAD femur (read; a closed, manifold surface) -- refused now, not at simulate."""
+    knee solver cannot honour (a CAD tray, a CAD femur on the deformable gait, an IE / AP
+    displacement scale on a force-controlled waveform) and a CAD femur (read; a closed, manifold surface) -- refused now, not at simulate."""
     from tkrwear_cli.loading.cycle import gait_cycle
     from tkrwear_cli.stages.knee import check_solver_settings
 

@@ -228,6 +228,9 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
         """Make ``d`` (from ``state_dict``) the committed state."""
         if d["n_dofs_local"] != self.u.x.array.size or d["material_state"].shape != self.qm.state.shape:
             raise ValueError("checkpoint: its mesh partition does not match this model")
+        if len(d["par"]) != len(self.c_par):
+            raise ValueError(f"checkpoint: {len(d['par'])} border unknowns, this model has {len(self.c_par)} "
+                             f"(force and displacement control do not share a state)")
         self.u.x.array[:] = d["u"]
         self.u_prev.x.array[:] = d["u_prev"]
         self.c_ramp.value = d["ramp"]
