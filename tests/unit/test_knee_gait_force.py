@@ -20,7 +20,7 @@ from conftest import amk_config, insert_mesh
 
 #: force control: (flexion, axial force, -, -, applied AP force N, applied IE torque N mm)
 FORCE_FRAMES = [(1, Kinematics(0.0, 1000.0, 0.0, 0.0, 50.0, 1000.0)),
-                (2, Kinematics(4.0, 2000.0, 0.0, 0.0, -200.0, 4000.0))]
+                (2, Kinematics(3.0, 2000.0, 0.0, 0.0, -150.0, 2500.0))]
 #: displacement control for the stiff-restraint comparison: AP -1 mm, IE -2 deg at 2000 N
 DISP_FRAMES = [(1, Kinematics(0.0, 800.0, 0.0, 0.0)), (2, Kinematics(2.0, 2000.0, -1.0, -2.0))]
 

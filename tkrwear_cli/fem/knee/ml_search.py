@@ -23,7 +23,7 @@ class FreeMLSearch:
     dG3/dt_x in ``_k_ml``.
     """
 
-    def _solve_free_ml(self, kin: Kinematics, tols: dict, F: float):
+    def _solve_free_ml(self, kin: Kinematics, tols: dict, F: float, extra_held=()):
         """Equilibrium with the femur's ML position t_x found by a bracketed Newton on G3(t_x) = 0.
 
         Each evaluation is the bordered Newton on (u, d_m, d_l) with t_x held; its last
@@ -39,8 +39,11 @@ class FreeMLSearch:
         found. A start from the cycle predictor (a preconditioned cycle) whose ML force is already
         within ML_NEAR x F goes to the joint Newton directly. (Solving t_x in the same Newton as u
         oscillated at the 168-372 N swing frames: docs/knee_gait.md.)
+        ``extra_held``: further solver unknowns held throughout (force control: the femur's AP / IE,
+        :mod:`~tkrwear_cli.fem.knee.force_search`); their equations are not solved here.
         """
-        sol, held, tgt = self.solver, [2], self._targets(kin)
+        sol, held, tgt = self.solver, sorted([2, *extra_held]), self._targets(kin)
+        keep = list(extra_held)  # held by the caller also in the joint Newton (force control: AP / IE)
         tol, budget = tols["tol_g"][2], tols["max_it"]
         loose = {**tols, "tol_r": ML_SEARCH_TOL * F, "tol_g": [ML_SEARCH_TOL * F] * sol.m}
         total = 0
@@ -66,7 +69,7 @@ class FreeMLSearch:
         g0 = self.start_residuals[1] if self.start_residuals is not None else sol.residuals(tgt)[1]
         if self.last_predictor == "cycle" and abs(g0[2]) <= ML_NEAR * F:
             # a preconditioned cycle's start is close already: the joint Newton alone
-            fin = newton(tols, ML_FINISH_MAX_IT)
+            fin = newton(tols, ML_FINISH_MAX_IT, held=keep)
             if fin.converged:
                 return done(fin)
             restore(good)
@@ -87,11 +90,11 @@ class FreeMLSearch:
             good = (self.u.x.array.copy(), [float(c.value) for c in self.c_par], x)
             sens = sol.reduced_sensitivity(held)
             if sens is not None:
-                self._k_ml = float(sens[0][0, 0])
+                self._k_ml = float(sens[0][0, 0])  # held[0] = 2: t_x
             if not near and abs(f) <= ML_NEAR * F:
                 near = True
                 # close to the root the ML response is smooth: one Newton on all unknowns finishes
-                fin = newton(tols, ML_FINISH_MAX_IT)
+                fin = newton(tols, ML_FINISH_MAX_IT, held=keep)
                 if fin.converged:
                     return done(fin)
                 restore(good)
@@ -104,7 +107,7 @@ class FreeMLSearch:
             if f < 0 and (above is None or x < above[0]):
                 above = (x, f)
             x_new = decreasing_root_step(x, f, self._k_ml, below, above, ML_MAX_STEP_MM)
-            if not (sens is not None and sol.add_sensitivity_step(held, [x_new - x])):
+            if not (sens is not None and sol.add_sensitivity_step(held, [x_new - x] + [0.0] * len(keep))):
                 self.c_par[2].value = x_new
             br = newton(tols, held=held) if near else newton(loose, ML_SEARCH_MAX_IT, held=held)
         else:

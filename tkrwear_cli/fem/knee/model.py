@@ -15,6 +15,7 @@ from mpi4py import MPI
 
 from tkrwear_cli.config.knee import KneeRunConfig
 from tkrwear_cli.fem.bordered import BorderedNewton
+from tkrwear_cli.fem.knee.force_search import ForceControlSearch
 from tkrwear_cli.fem.knee.forms import build_forms
 from tkrwear_cli.fem.knee.kinematics import Kinematics, PosedCondyle
 from tkrwear_cli.fem.knee.measures import Measures
@@ -32,7 +33,7 @@ LOCK_TAGS = (SurfaceTag.LOCK_DOVETAIL_MEDIAL, SurfaceTag.LOCK_DOVETAIL_LATERAL, 
              SurfaceTag.LOCK_RIM)
 
 
-class KneeGaitModel(Predictors, FreeMLSearch, Measures):
+class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
     """Forms, unknowns and solver of the insert between femur and tray; built once.
 
     The forms are those of ``forms.build_forms``; the predictors, the free-ML search and the
@@ -271,9 +272,16 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
         F_scale = max(kin.axial_force_n, 100.0)
         tols = dict(tol_r=1e-6 * F_scale, tol_g=self.equation_tolerances(F_scale),
                     max_it=s.max_newton_iterations, on_singular=self.recontact_step)
+        if self.force_control:
+            return self._solve_force(kin, tols, F_scale)
+        return self._solve_held(kin, tols, F_scale)
+
+    def _solve_held(self, kin: Kinematics, tols: dict, F_scale: float, held=()):
+        """Equilibrium of the unknowns other than ``held`` (solver indices; force control: the femur's AP / IE):
+        the bordered Newton, or with free ML the ML search around it."""
         if not self.ml_free:
-            return self.solver.solve(self._targets(kin), **tols)
-        return self._solve_free_ml(kin, tols, F_scale)
+            return self.solver.solve(self._targets(kin), **tols, held=held)
+        return self._solve_free_ml(kin, tols, F_scale, extra_held=held)
 
     def advance(self, target: Kinematics, ramp: float | None = None, before_commit=None):
         """Solve from the committed state to ``target`` with cut-backs; commit sub-steps.
