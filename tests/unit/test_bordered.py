@@ -108,3 +108,42 @@ def test_decreasing_root_step_finds_the_root_of_a_step_like_monotone_function(ro
         x = decreasing_root_step(x, fx, slope(x), below, above, 0.5)
     assert abs(f(x)) <= 1e-9 and abs(x - root) < 1e-10
     assert n < 30, n
+
+
+def test_scalar_terms_add_a_spring_on_a_parameter():
+    """``scalar_terms`` with a spring alone: G1 = int u = g1 and G2 = int u + F_r(p2) = g2, F_r the soft-tissue
+    restraint's AP spring (k = 2, free zone +-0.1: loading.iso14243.restraint_force, slope restraint_stiffness in
+    D). Testing with v = 1 gives int u = p1 + p2 / 2 exactly, so the spring carries F_r = g2 - g1 and the
+    analytic answer is p2 = gap + (g1 - g2) / k beyond the free zone (a linear spring loaded by a force)."""
+    import numpy as np
+
+    from tkrwear_cli.loading.iso14243 import SoftTissueRestraint, restraint_force, restraint_stiffness
+
+    k, gap = 2.0, 0.1
+    spring = SoftTissueRestraint(k, 0.0, gap, 0.0, source="test")
+
+    def terms(p):
+        f, _ = restraint_force(p[1], 0.0, spring)
+        dk, _ = restraint_stiffness(p[1], 0.0, spring)
+        return np.array([0.0, f]), np.array([[0.0, 0.0], [0.0, dk]])
+
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    u, v, du = fem.Function(V), ufl.TestFunction(V), ufl.TrialFunction(V)
+    c = [fem.Constant(msh, 0.0), fem.Constant(msh, 0.2)]  # p2 starts beyond the free zone (else no pivot)
+    p = [ufl.variable(ci) for ci in c]
+    x = ufl.SpatialCoordinate(msh)
+    r = ufl.inner(ufl.grad(u), ufl.grad(v)) + u * v - (p[0] + p[1] * x[0]) * v
+    R = r * ufl.dx
+    G = [u * ufl.dx, u * ufl.dx]
+    sol = BorderedNewton(u, R, ufl.derivative(R, u, du), c, [ufl.diff(r, pj) * ufl.dx for pj in p], G,
+                         [ufl.derivative(g, u, v) for g in G], [[None, None], [None, None]], "tb_spring_",
+                         max_param_step=1e3, scalar_terms=terms)
+    g2 = G1 - 0.7  # the spring pushes back with -0.7
+    res = sol.solve([G1, g2], tol_r=1e-11, tol_g=[1e-12, 1e-12])
+    assert res.converged and res.iterations == 1  # linear beyond the free zone: one exact step
+    p2 = gap + 0.7 / k
+    assert float(c[1].value) == pytest.approx(p2, abs=1e-12)
+    assert float(c[0].value) + float(c[1].value) / 2 == pytest.approx(G1, abs=1e-12)
+    assert sol.functionals()[1] - sol.functionals()[0] == pytest.approx(-0.7, abs=1e-12)  # = F_r(p2)
+    assert sol.border_matrix()[1, 1] == -k

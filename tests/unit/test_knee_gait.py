@@ -124,8 +124,8 @@ def _strict(max_it, cutbacks):
     return KneeRunConfig.model_validate(d)
 
 
-#: a first frame (31 Newton iterations with the free-ML search) and a large jump (more than 60 from
-#: the start: the default budget converges it after one cut-back, 79 iterations in 2 sub-steps)
+#: a first frame (31 Newton iterations with the free-ML search) and a large jump (more than 40 from
+#: the start: 42 since G2 holds the friction moment, more than 60 before; the default budget converges it)
 JUMP = [(1, Kinematics(0.0, 800.0, 0.0, 0.0)), (2, Kinematics(30.0, 3000.0, -8.0, -8.0)),
         (3, Kinematics(3.0, 1200.0, -1.0, 0.0))]
 

@@ -97,9 +97,11 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         self.interference = float(cfg.lock.interference_mm)
         W = cfg.tray.tray_ml_width_mm
         self.x_load = cfg.gait.axial_offset_medial_fraction * W
-        #: height of the AP load line (mm): the femur's flexion axis (assumption: the simulator loads the femur
-        #: there); enters G2 through the femur's ML contact force only, which vanishes under free ML
-        self.z_load = float(self.condyles[0].A[2])
+        #: height of the AP load line (mm): the dish bottom, the distal contact height (assumption). It enters G2
+        #: only through the femur's net ML contact force, zero at a free-ML equilibrium; under fixed ML it is the
+        #: height where the ML reaction acts. (The flexion axis, ~40 mm higher, coupled the ML force of the ML
+        #: search's held evaluations into the moment balance: a frame of tests/unit/test_knee_gait.py then failed.)
+        self.z_load = float(cfg.dish_bottom_z_mm)
 
         forms = build_forms(self, ft)
         self._fz_forms, self._tray_fz, self.tray_by_tag = forms.fz_forms, forms.tray_fz, forms.tray_by_tag
