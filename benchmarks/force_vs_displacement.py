@@ -21,7 +21,16 @@ and the whole ISO 14243-1 AP force / IE torque (docs/loading.md); the restraint 
 from secondary literature, docs/loading.md). Writes benchmarks/out/force_vs_displacement.{csv,md} and
 the kinematics plot benchmarks/out/force_vs_displacement_kinematics.png.
 
-Usage: ``python force_vs_displacement.py [N_FRAMES]`` (default 24 frames).
+Deformable rows (``--deformable [N_FRAMES]``, default 12 frames; issue 19): the same two protocols (ISO 14243-3,
+and ISO 14243-1 with the iso14243_1_2009 restraint) on the deformable knee gait, coarse: mesh.size_contact_mm
+= 2.5, J2 insert (the default material), ``gait.max_preconditioning_cycles = 2``. Reported: the AP / IE
+kinematics ranges, the backside micromotion (seed 3.3.1 points, cumulative per node), peak pressures, the
+largest equilibrium residuals and the simulate wall time; with ``--predict`` also ``tkrwear predict`` over
+1 Mc in two 0.5 Mc updates (the worn insert warm-started, AP / IE unknowns included) and its wear per surface.
+Writes benchmarks/out/force_vs_displacement_deformable.{csv,md}.
+
+Usage: ``python force_vs_displacement.py [N_FRAMES]`` (default 24 frames), or
+``python force_vs_displacement.py --deformable [N_FRAMES] [--predict]``.
 """
 
 from __future__ import annotations
@@ -92,7 +101,8 @@ def figures(res: dict) -> dict:
     }
 
 
-def kinematics_plot(results: dict, path) -> None:
+def kinematics_plot(results: dict, path,
+                    title: str = "AMK, rigid_j2rb fast path: ISO 14243-3 input against ISO 14243-1 solved") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -110,7 +120,7 @@ def kinematics_plot(results: dict, path) -> None:
         ax.set_ylabel(lab)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
-    fig.suptitle("AMK, rigid_j2rb fast path: ISO 14243-3 input against ISO 14243-1 solved", fontsize=10)
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -155,5 +165,80 @@ def main(n_frames: int) -> None:
         "kinematics plot: benchmarks/out/force_vs_displacement_kinematics.png"])
 
 
+FE_CASES = {"ISO 14243-3 (displacement), FE": ('"iso14243_3"', None),
+            "ISO 14243-1 (force), FE, restraint iso14243_1_2009": ('"iso14243_1"', "iso14243_1_2009")}
+
+
+def run_fe_case(name: str, waveform: str, restraint: str | None, n_frames: int, predict: bool) -> dict:
+    """mesh + simulate (+ predict) of one protocol on the deformable knee gait (coarse, J2)."""
+    run = RUNS / ("fvd_fe_" + "".join(c if c.isalnum() else "_" for c in name)[:44])
+    shutil.rmtree(run, ignore_errors=True)
+    sets = ["mesh.size_contact_mm=2.5", f"gait.n_frames={n_frames}", "gait.max_preconditioning_cycles=2",
+            f"gait.waveform={waveform}", "wear.update_mc=0.5", "wear.total_mc=1.0"]
+    if restraint:
+        sets.append(f'gait.restraint="{restraint}"')
+    args = ["mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", run]
+    for s_ in sets:
+        args += ["--set", s_]
+    tkrwear(*args)
+    t0 = time.perf_counter()
+    tkrwear("simulate", "--run", run)
+    out = {"run": run, "sim": summary(run), "t_sim": time.perf_counter() - t0}
+    if predict:
+        t0 = time.perf_counter()
+        tkrwear("predict", "--run", run)
+        out["pred"], out["t_pred"] = summary(run, "predict"), time.perf_counter() - t0
+    return out
+
+
+def fe_figures(res: dict) -> dict:
+    s = res["sim"]
+    fr = s["frames"]
+    row = {"ap_min_mm": s["ap_range_mm"][0], "ap_max_mm": s["ap_range_mm"][1],
+           "ie_min_deg": s["ie_range_deg"][0], "ie_max_deg": s["ie_range_deg"][1],
+           "peak_articular_pressure_mpa": max(f["max_pressure_articular_mpa"] for f in fr),
+           "peak_backside_pressure_mpa": max(f["max_pressure_backside_mpa"] for f in fr),
+           "backside_ap_micromotion_medial_um": s["ap_micromotion_medial_um"],
+           "backside_ap_micromotion_lateral_um": s["ap_micromotion_lateral_um"],
+           "backside_ml_micromotion_um": s["ml_micromotion_um"], "insert_ie_rotation_range_deg": s["ie_rotation_deg"],
+           "cumulative_backside_max_um": s["cumulative_backside_max_um"],
+           "cumulative_backside_mean_um": s["cumulative_backside_mean_um"],
+           "max_abs_tray_ap_force_n": max(abs(f["tray_contact_ap_force_n"]) for f in fr),
+           "max_abs_tray_ie_torque_nmm": max(abs(f["tray_contact_ie_torque_nmm"]) for f in fr),
+           "max_force_residual_n": s["max_force_residual_n"], "max_moment_residual_nmm": s["max_moment_residual_nmm"],
+           "max_ap_force_residual_n": s.get("max_ap_force_residual_n", ""),
+           "max_ie_torque_residual_nmm": s.get("max_ie_torque_residual_nmm", ""),
+           "cycles_run": s["cycles_run"], "preconditioning_converged": s["preconditioning_converged"],
+           "newton_iterations_last_cycle": sum(f["newton_iterations"] for f in fr), "simulate_s": res["t_sim"]}
+    if "pred" in res:
+        for surface in ("articular", "backside"):
+            rows = [x for x in res["pred"]["intervals"] if x["surface"] == surface]
+            row[f"predict_1mc_{surface}_mm3"] = sum(x["predicted_mm3"] for x in rows)
+        row["predict_s"] = res["t_pred"]
+    return row
+
+
+def main_deformable(n_frames: int, predict: bool) -> None:
+    results = {name: run_fe_case(name, wf, rs, n_frames, predict) for name, (wf, rs) in FE_CASES.items()}
+    figs = {name: fe_figures(r) for name, r in results.items()}
+    rows = [{"quantity": key, **{name: f.get(key, "") for name, f in figs.items()}} for key in next(iter(figs.values()))]
+    OUT.mkdir(parents=True, exist_ok=True)
+    kinematics_plot(results, OUT / "force_vs_displacement_deformable_kinematics.png",
+                    "AMK, deformable J2 insert (coarse): ISO 14243-3 input against ISO 14243-1 solved")
+    write_tables("force_vs_displacement_deformable", "ISO 14243-3 against ISO 14243-1 on the AMK (deformable gait, coarse)",
+                 rows, [machine_note(), f"AMK dovetail, mesh.size_contact_mm 2.5, J2 insert, CoCr mu 0.04 (articular and "
+                 f"backside), {n_frames} frames, gait.max_preconditioning_cycles 2, same flexion and axial load",
+                 "backside micromotion: range over the last cycle at the seed 3.3.1 points; cumulative: sliding summed "
+                 "over frames in contact (docs/knee_gait.md)",
+                 "force control: AP and IE of the femur solved per frame with the applied AP force / IE torque, the "
+                 "restraint and the contact (friction included); restraint values assumed (docs/loading.md)",
+                 "predict (if run): 1 Mc in 2 updates of 0.5 Mc, default wear laws (not identified)",
+                 "kinematics plot: benchmarks/out/force_vs_displacement_deformable_kinematics.png"])
+
+
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 24)
+    if "--deformable" in sys.argv:
+        nums = [a for a in sys.argv[1:] if a.isdigit()]
+        main_deformable(int(nums[0]) if nums else 12, "--predict" in sys.argv)
+    else:
+        main(int(sys.argv[1]) if len(sys.argv) > 1 else 24)
