@@ -106,11 +106,9 @@ def test_cad_tray_mesh_and_force_control_are_refused(tmp_path):
         cfg = KneeRunConfig.model_validate({"material": {"name": mat}, "cad": {"tray_mesh": str(stl)}})
         with pytest.raises(TkrwearError, match="cad.tray_mesh"):
             check_solver_settings(cfg)
-    # force control: honoured by the fast path (tests/scenario/test_knee_force.py), refused by the deformable gait
-    check_solver_settings(KneeRunConfig.model_validate({"material": {"name": "rigid_j2rb"},
-                                                        "gait": {"waveform": "iso14243_1"}}))
-    with pytest.raises(TkrwearError, match="force controlled"):
-        check_solver_settings(KneeRunConfig.model_validate({"material": {"name": "j2"},
+    # force control: honoured by both solvers (tests/scenario/test_knee_force.py, tests/unit/test_knee_gait_force.py)
+    for mat in ("rigid_j2rb", "j2"):
+        check_solver_settings(KneeRunConfig.model_validate({"material": {"name": mat},
                                                             "gait": {"waveform": "iso14243_1"}}))
     cfg = KneeRunConfig.model_validate({"material": {"name": "j2"}, "cad": {"femur_mesh": str(stl)}})
     with pytest.raises(TkrwearError, match="only the rigid-body fast path"):
@@ -150,5 +148,36 @@ def test_deformable_gait_frames_follow_the_csv_waveform(tmp_path):
     for (p0, k0), (p1, k1) in zip(base, half):
         assert p0 == p1
         assert k1.axial_force_n == pytest.approx(0.5 * k0.axial_force_n, rel=0.02, abs=5.0)
-    with pytest.raises(Exception, match="force controlled"):
-        gait_frames(KneeRunConfig.model_validate({"gait": {"waveform": "iso14243_1"}}), 12)
+
+def test_deformable_gait_honours_every_gait_option_under_force_control(tmp_path):
+    """gait.waveform = iso14243_1 on the deformable gait: its frames carry the applied AP force and IE torque of the
+    one gait builder (n_frames, csv_path, axial_force_scale honoured), the IE / AP displacement scales are refused
+    with one line. gait.restraint and gait.femur_ml reaching the model: tests/unit/test_knee_gait_force.py
+    (test_restraint_and_femur_ml_settings_reach_the_model); gait.stress_frames_percent is read by the same driver
+    as under displacement control."""
+    import dolfinx_solver  # noqa: F401
+    from tkrwear_cli.config.knee import KneeRunConfig
+    from tkrwear_cli.errors import TkrwearError
+    from tkrwear_cli.fem.knee import gait_frames
+    from tkrwear_cli.loading.gait import iso14243_1, scaled, write_waveform_csv
+
+    def cfg(**gait):
+        return KneeRunConfig.model_validate({"gait": {"waveform": "iso14243_1", **gait}})
+
+    ref = iso14243_1(100)
+    fr = gait_frames(cfg(), 10)
+    assert [p for p, _ in fr] == pytest.approx([10.0 * k for k in range(1, 11)])
+    for p, k in fr:
+        want = ref.at(p % 100.0)
+        assert k.ap_force_n == pytest.approx(want["ap_force_n"], rel=0.05, abs=10.0)
+        assert k.ie_torque_nmm == pytest.approx(want["ie_torque_nmm"], rel=0.05, abs=150.0)
+        assert k.ap_displacement_mm == 0.0 and k.ie_rotation_deg == 0.0  # unknowns, not inputs
+    half = gait_frames(cfg(axial_force_scale=0.5), 10)
+    assert [k.axial_force_n for _, k in half] == pytest.approx([0.5 * k.axial_force_n for _, k in fr])
+    csv = tmp_path / "force.csv"
+    write_waveform_csv(scaled(iso14243_1(100), {"ap_force_n": 2.0}), csv)
+    doubled = gait_frames(cfg(csv_path=str(csv)), 10)
+    assert [k.ap_force_n for _, k in doubled] == pytest.approx([2 * k.ap_force_n for _, k in fr], rel=0.05, abs=10.0)
+    for key in ("ie_rotation_scale", "ap_displacement_scale"):
+        with pytest.raises(TkrwearError, match=f"gait.{key} = 2.0: iso14243_1 is force controlled"):
+            gait_frames(cfg(**{key: 2.0}), 10)

@@ -66,6 +66,21 @@ def test_restraint_terms_are_restraint_force_in_the_femur_unknowns():
     assert s[2] == pytest.approx(9.3 * 2.0) and dS[2, 2] == pytest.approx(9.3) and s.shape == (4,)
 
 
+def test_restraint_and_femur_ml_settings_reach_the_model(mesh, force_run):
+    """gait.restraint is the model's restraint (in G4, G5 and the records); gait.femur_ml = fixed drops t_x from the
+    solver's unknowns and keeps t_y, psi; displacement control has neither."""
+    model, _ = force_run
+    assert model.restraint == RESTRAINTS["iso14243_1_2009"] and model.idx == [0, 1, 2, 3, 4]
+    d = _cfg(restraint="iso14243_1_2009_gaps").model_dump()
+    d["gait"]["femur_ml"] = "fixed"
+    from tkrwear_cli.config.knee import KneeRunConfig
+
+    fixed = KneeGaitModel(KneeRunConfig.model_validate(d), mesh, prefix="tkw_force_fixed_")
+    assert fixed.restraint == RESTRAINTS["iso14243_1_2009_gaps"] and fixed.idx == [0, 1, 3, 4] and fixed.solver.m == 4
+    disp = KneeGaitModel(_cfg("iso14243_3"), mesh, prefix="tkw_force_disp_")
+    assert disp.restraint is None and disp.idx == [0, 1, 2] and disp.solver.scalar_terms is None
+
+
 def test_ap_and_ie_balance_in_every_frame(force_run):
     """R_AP = F_AP + F_r + F_contact and R_IE = T_IE + T_r + T_contact, recomputed per frame from the assembled
     contact loads and restraint_force (contact.knee_force.balance_row), are within the solver's tolerances

@@ -27,13 +27,17 @@ lock interference as an initial overclosure ramped in during the seating pre-ste
 Penalty contact with vertex quadrature on the contact facets (node-to-surface), with the
 pressure active from a gap of ``G_ACT`` = 1e-6 mm (so a seated backside, g = 0, is active
 from the start), regularised Coulomb friction on the slip increment since the last
-converged (sub)step. Unknowns (u, d_medial, d_lateral) by the bordered Newton of
-:mod:`tkrwear_cli.fem.bordered`.
+converged (sub)step. Unknowns (u, d_medial, d_lateral, t_x) by the bordered Newton of
+:mod:`tkrwear_cli.fem.bordered`. Under ISO 14243-1 force control (``gait.waveform = "iso14243_1"``) the
+femur's AP translation and IE rotation are unknowns too, balanced on the tray by the applied AP force
+and IE torque, the soft-tissue restraint and the articular contact, friction included
+(``forms.build_forms``, ``force_search``; docs/knee_gait.md).
 
 Modules, each importing only modules named before it: ``records`` (frame and cycle figures,
 field files) and ``checkpoint`` (restart files), ``kinematics`` (relative motion, posed
 condyles, the ISO frames), ``forms`` (penalty tractions and the UFL forms), the mixins of the
-model ``predictors``, ``ml_search`` (the femur's free ML position) and ``measures``, then
+model ``predictors``, ``ml_search`` (the femur's free ML position), ``force_search`` (AP / IE under
+force control) and ``measures``, then
 ``model`` (``KneeGaitModel``) and ``driver`` (seating and the gait cycles, ``run_knee_gait``).
 """
 
