@@ -90,7 +90,10 @@ def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict
             progress(f"  cycle {rec.cycle} frame {rec.frame:3d} ({rec.percent:5.1f} %) F {rec.axial_force_n:7.1f} N "
                      f"residual {rec.force_residual_n:.1e} N / {rec.moment_residual_nmm:.1e} N mm  "
                      f"AP med/lat {rec.ap_micromotion_medial_um:6.1f}/{rec.ap_micromotion_lateral_um:6.1f} um  "
-                     f"Newton {rec.newton_iterations:2d}  {rec.wall_s:5.1f} s")
+                     f"Newton {rec.newton_iterations:2d}  {rec.wall_s:5.1f} s"
+                     + ("" if rec.applied_ap_force_n is None else
+                        f"  AP {rec.ap_displacement_mm:+.3f} mm IE {rec.ie_rotation_deg:+.3f} deg (residual "
+                        f"{rec.ap_force_residual_n:.1e} N / {rec.ie_torque_residual_nmm:.1e} N mm)"))
 
     from mpi4py import MPI
 
