@@ -8,6 +8,7 @@ from tkrwear_cli.fem.bordered import BorderedResult
 from tkrwear_cli.fem.knee.kinematics import Kinematics
 
 FC_MAX_OUTER = 20  #: outer AP / IE Newton steps per (sub)step before it is cut back
+FC_MAX_HALVINGS = 4  #: halvings of one outer step without decrease before the (sub)step is cut back
 #: largest outer step of the femur's AP translation (mm) and IE rotation (rad; 0.02 rad = 1.15 deg)
 FC_MAX_STEP = np.array([0.5, 0.02])
 
@@ -29,7 +30,8 @@ class ForceControlSearch:
         (t_y, psi) by the Newton step -S_r^-1 (G_h - g_h), bounded by ``FC_MAX_STEP``, with the tangent
         predictor of u and the free unknowns (``add_sensitivity_step``). A step that does not decrease
         sum_h (G_h - g_h)^2 / tol_h^2 (or whose held solve fails) is halved from the last accepted point
-        (held values set directly, no predictor). The balance softens as the
+        (held values set directly, no predictor), at most ``FC_MAX_HALVINGS`` times before the (sub)step is cut
+        back. The balance softens as the
         articular contact goes from stick to slip (the regularised Coulomb law), so Newton steps from the
         stiffer stuck state undershoot and approach the root from one side. (Solving t_y and psi in the same
         Newton as u took 60-190 iterations and cut-backs per frame on the coarse AMK, and failed on an
@@ -46,6 +48,9 @@ class ForceControlSearch:
             merit = float(np.sum((g_h / tol_h) ** 2)) if r.converged else np.inf
             if good is not None and not merit < (1.0 - 1e-4 * alpha) * good[3]:
                 # no decrease: back to the last accepted point, half the step (held values set directly)
+                if alpha <= 0.5 ** FC_MAX_HALVINGS:
+                    return BorderedResult(False, total, r.residual_norm, r.g_residuals,
+                                          f"AP/IE step halved {FC_MAX_HALVINGS} times without decrease")
                 alpha *= 0.5
                 self._restore_state(good)
                 for j, v in zip(h, good[2] + alpha * step):
