@@ -9,8 +9,10 @@ from tkrwear_cli.fem.knee.kinematics import Kinematics
 
 FC_MAX_OUTER = 20  #: outer AP / IE Newton steps per (sub)step before it is cut back
 FC_MAX_HALVINGS = 4  #: halvings of one outer step without decrease before the (sub)step is cut back
-#: largest outer step of the femur's AP translation (mm) and IE rotation (rad; 0.02 rad = 1.15 deg)
-FC_MAX_STEP = np.array([0.5, 0.02])
+#: largest outer step of the femur's AP translation (mm) and IE rotation (rad; 0.05 rad = 2.9 deg); measured on a
+#: swing sequence (tests: 800 -> 372 -> 168 N, AP -2.1 -> +2.6 mm): 34 + 60 + 147 Newton iterations, against
+#: 37 + 127 + 188 with (0.5, 0.02) and 34 + 165 + 197 with (4, 0.1)
+FC_MAX_STEP = np.array([2.0, 0.05])
 
 
 class ForceControlSearch:
