@@ -52,12 +52,5 @@ def control_of(gait) -> str:
     return CONTROL_OF[gait.waveform]
 
 
-def require_displacement_control(gait, solver: str) -> None:
-    """Refuse a force-controlled gait for a solver that drives the femur by displacement."""
-    if CONTROL_OF[gait.waveform] != "displacement":
-        raise TkrwearError(f"gait.waveform = {gait.waveform!r} is force controlled; {solver} drives the femur by "
-                           f"displacement: expected 'iso14243_3' (with gait.csv_path, a displacement CSV)")
-
-
 def is_scaled(gait) -> bool:
     return any(getattr(gait, k) != 1.0 for k in ("axial_force_scale", "ie_rotation_scale", "ap_displacement_scale"))
