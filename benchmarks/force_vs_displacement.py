@@ -219,8 +219,19 @@ def fe_figures(res: dict) -> dict:
 
 
 def main_deformable(n_frames: int, predict: bool) -> None:
-    results = {name: run_fe_case(name, wf, rs, n_frames, predict) for name, (wf, rs) in FE_CASES.items()}
+    import subprocess
+
+    results, failed = {}, {}
+    for name, (wf, rs) in FE_CASES.items():
+        try:
+            results[name] = run_fe_case(name, wf, rs, n_frames, predict)
+        except subprocess.CalledProcessError as err:  # a stage stopped (e.g. a frame did not converge): say so
+            failed[name] = f"failed: {' '.join(map(str, err.cmd[1:3]))} (see its summary.json)"
     figs = {name: fe_figures(r) for name, r in results.items()}
+    if not figs:
+        raise SystemExit(f"no deformable case completed: {failed}")
+    for name, msg in failed.items():
+        figs[name] = {k: (msg if i == 0 else "") for i, k in enumerate(next(iter(figs.values())))}
     rows = [{"quantity": key, **{name: f.get(key, "") for name, f in figs.items()}} for key in next(iter(figs.values()))]
     OUT.mkdir(parents=True, exist_ok=True)
     kinematics_plot(results, OUT / "force_vs_displacement_deformable_kinematics.png",
