@@ -152,3 +152,30 @@ def test_ap_ie_border_terms_match_a_finite_difference(force_run):
         assert slope > 0  # a femur moved by +t_y (tray by -a) meets a restoring contact: dG4/dt_y = -dR/da > 0
         assert slope == pytest.approx(fd, rel=1e-3), (held, slope, fd)
         model.revert()
+
+
+def test_warm_start_carries_the_femur_ap_and_ie(mesh, force_run, tmp_path):
+    """A worn insert (same topology, articular nodes 10 um down) continues from the force-controlled run's final
+    state: the AP / IE unknowns are part of it (no seating; the first frame starts from the last frame's AP / IE),
+    and the frames reach the AP / IE balance again."""
+    from tkrwear_cli.wear.geometry_update import read_tagged_msh, write_worn_msh
+
+    _, res = force_run
+    assert len(res.final_state["model"]["par"]) == 5  # (d_m, d_l, t_x, t_y, psi)
+    base = read_tagged_msh(mesh)
+    P = base.points.copy()
+    P[P[:, 2] > 6.0, 2] -= 0.01
+    worn = write_worn_msh(mesh, P, tmp_path / "worn.msh")
+    warm = run_knee_gait(_cfg(), worn, frames=FORCE_FRAMES, cycles=1, warm_start=res.final_state)
+    assert warm.error is None, warm.error
+    assert warm.warm_started and warm.seating == []
+    for a, b, (_, kin) in zip(res.records, warm.records, FORCE_FRAMES):
+        assert abs(b.ap_force_residual_n) <= 5e-6 * kin.axial_force_n
+        assert abs(b.ie_torque_residual_nmm) <= 2e-5 * kin.axial_force_n
+    # frame 1 starts from the last frame's AP / IE (the carried state), not from the seated neutral position: friction
+    # holds the femur back towards where it comes from (measured 0.237 mm after seating, -0.053 mm after frame 2's
+    # -0.881 mm); frame 2 has the same history in both runs and repeats (measured within 0.001 mm, 0.01 deg)
+    a1, b1, a2, b2 = res.records[0], warm.records[0], res.records[1], warm.records[1]
+    assert a2.ap_displacement_mm < b1.ap_displacement_mm < a1.ap_displacement_mm - 0.1
+    assert b2.ap_displacement_mm == pytest.approx(a2.ap_displacement_mm, abs=0.01)
+    assert b2.ie_rotation_deg == pytest.approx(a2.ie_rotation_deg, abs=0.05)
