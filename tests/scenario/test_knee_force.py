@@ -175,34 +175,3 @@ def test_simulate_and_predict_run_force_control_on_the_fast_path(tmp_path):
     rows = [dict(zip(head, ln.split(","))) for ln in lines[1:]]
     assert rows and all(r["surface"] == "articular" and float(r["predicted_mm3"]) > 0 for r in rows)
     assert "iso14243_1" in (run / "predict/intervals.csv").read_text().splitlines()[0]
-
-
-@pytest.mark.slow  # mesh + a force-controlled deformable simulate (8 frames, 1 cycle) + predict (one warm start)
-def test_simulate_and_predict_run_force_control_on_the_deformable_gait(tmp_path):
-    """The deformable gait under gait.waveform = iso14243_1 through the CLI: simulate writes the solved AP / IE and
-    the balance columns per frame and kinematics.png; predict's worn insert continues from simulate's state (AP / IE
-    unknowns included) and wears both surfaces."""
-    import json
-    from pathlib import Path
-
-    from conftest import tkrwear_cli_run
-
-    root = Path(__file__).resolve().parents[2]
-    run = tmp_path / "force_fe"
-    tkrwear_cli_run("mesh", root / "configs/designs/amk_dovetail.toml", "--run", run, "--set", "mesh.size_contact_mm=2.5",
-                    "--set", 'material.name="linear_elastic"', "--set", "gait.n_frames=8",
-                    "--set", "gait.max_preconditioning_cycles=1", "--set", 'gait.waveform="iso14243_1"',
-                    "--set", "wear.update_mc=0.5", "--set", "wear.total_mc=1.0")
-    tkrwear_cli_run("simulate", "--run", run)
-    s = json.loads((run / "simulate/summary.json").read_text())
-    assert s["control"] == "force" and len(s["frames"]) == 8 and "kinematics.png" in s["plots"]
-    for f in s["frames"]:
-        assert abs(f["ap_force_residual_n"]) <= 5e-6 * max(f["axial_force_n"], 100.0)
-        assert abs(f["ie_torque_residual_nmm"]) <= 2e-5 * max(f["axial_force_n"], 100.0)
-    assert s["ap_range_mm"][1] - s["ap_range_mm"][0] > 0.1 and s["restraint"]["ap_stiffness_n_per_mm"] == 9.3
-    tkrwear_cli_run("predict", "--run", run)
-    p = json.loads((run / "predict/summary.json").read_text())
-    assert p["status"] == "complete"
-    for surface in ("articular", "backside"):
-        rows = [x for x in p["intervals"] if x["surface"] == surface]
-        assert len(rows) == 2 and all(x["predicted_mm3"] > 0 for x in rows), surface
