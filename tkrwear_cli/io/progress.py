@@ -88,5 +88,8 @@ class GaitProgress:
         self.say(f"  {self.label}{run} cycle {rec.cycle} frame {rec.frame:3d}/{self.frames} ({rec.percent:5.1f} %) "
                  f"F {rec.axial_force_n:7.1f} N  AP med/lat {rec.ap_micromotion_medial_um:6.1f}/"
                  f"{rec.ap_micromotion_lateral_um:6.1f} um  Newton {rec.newton_iterations:2d}  {rec.wall_s:5.1f} s  "
-                 f"elapsed {format_duration(elapsed)}, left ~{format_duration(eta_cycle)} (cycle), "
+                 + ("" if getattr(rec, "applied_ap_force_n", None) is None else
+                    f"AP {rec.ap_displacement_mm:+.3f} mm IE {rec.ie_rotation_deg:+.3f} deg (residual "
+                    f"{rec.ap_force_residual_n:.1e} N / {rec.ie_torque_residual_nmm:.1e} N mm)  ")
+                 + f"elapsed {format_duration(elapsed)}, left ~{format_duration(eta_cycle)} (cycle), "
                  f"~{format_duration(eta_stage)} ({self.label})")
