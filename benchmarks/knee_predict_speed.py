@@ -16,7 +16,6 @@ Usage: ``python knee_predict_speed.py [--configs lu,frozen_lu_gmres] [low h2.5 .
 
 from __future__ import annotations
 
-import json
 import os
 import resource
 import shutil

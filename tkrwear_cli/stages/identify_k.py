@@ -166,7 +166,7 @@ def run_identify_k(run_dir: Path, measured_csv: Path, implant: str = "all", over
     (default: one per available core, :func:`tkrwear_cli.study.executor.default_workers`)."""
     from tkrwear_cli.io.measured import read_measured
     from tkrwear_cli.study.executor import default_workers
-    from tkrwear_cli.stages.knee import knee_fields, unworn_from_simulate
+    from tkrwear_cli.stages.knee import gait_progress, knee_fields, unworn_from_simulate
     from tkrwear_cli.stages.plots import series_plot, solver_label
 
     run_dir, measured_csv = Path(run_dir), Path(measured_csv)
