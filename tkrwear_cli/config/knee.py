@@ -77,7 +77,15 @@ class KneeContactSection(Section):
     tray_finish: Literal["cocr_polished", "ti_grit_blasted"] = "cocr_polished"
     penalty_stiffness_factor: float = Field(30.0, gt=0, le=1e4, description="penalty stiffness k_n = factor * E / "
                                             "size_contact_mm (N/mm^3)")
-    slip_regularisation_mm: float = Field(1e-4, gt=0, le=0.1)
+    slip_regularisation_mm: float = Field(1e-4, gt=0, le=0.1, description="regularised law: slip at which the "
+                                          "friction reaches 71 % of mu p")
+    friction_law: Literal["regularised", "return_map"] = Field(
+        "regularised", description="regularised: Coulomb smoothed over slip_regularisation_mm (stuck nodes creep); "
+        "return_map: tangential penalty with radial return, committed traction as state (exact stick), "
+        "contact/friction.py")
+    tangential_stiffness_factor: float = Field(
+        1.0, gt=0, le=1e3, description="return_map: tangential penalty k_t = factor * k_n (N/mm^3); a stuck "
+        "node moves |t_T| / k_t elastically")
 
     @property
     def backside_friction(self) -> float:

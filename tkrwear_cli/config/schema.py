@@ -101,7 +101,20 @@ class ContactSection(Section):
     slip_regularisation_mm: float = Field(
         1e-3, gt=0, le=1, description="slip at which the regularised Coulomb law reaches 71 % of mu p"
     )
-    quadrature_degree: int = Field(4, ge=1, le=10)
+    quadrature_degree: int = Field(4, ge=1, le=10, description="Gauss degree of the contact integrals (regularised "
+                                   "law); the return map integrates at the vertices")
+    friction_law: Literal["regularised", "return_map"] = Field(
+        "regularised", description="regularised: Coulomb smoothed over slip_regularisation_mm (stuck nodes creep); "
+        "return_map: tangential penalty with radial return and the committed traction as state (exact stick; "
+        "needs mesh.degree = 1), contact/friction.py")
+    tangential_stiffness_factor: float = Field(
+        1.0, gt=0, le=1e3, description="return_map: tangential penalty k_t = factor * k_n (N/mm^3); a stuck "
+        "node moves |t_T| / k_t elastically")
+    uzawa_iterations: int = Field(
+        0, ge=0, le=50, description="return_map: augmented-Lagrangian (Uzawa) updates of the stick traction per "
+        "step, removing the elastic stick motion |t_T| / k_t; 0: plain return map")
+    uzawa_tol_mm: float = Field(1e-5, gt=0, le=1e-2, description="return_map with uzawa_iterations > 0: stop when "
+                                "the multiplier change / k_t (the stuck nodes' remaining motion) is below this")
 
 
 class MeshSection(Section):
@@ -156,6 +169,10 @@ class RunConfig(Section):
             )
         if m.size_far_mm < m.size_contact_mm:
             raise ValueError("mesh.size_far_mm must be >= mesh.size_contact_mm")
+        if self.contact.friction_law == "return_map" and self.contact.friction_coefficient > 0 and m.degree != 1:
+            raise ValueError(
+                f"contact.friction_law = 'return_map' needs mesh.degree = 1 (its state is exact at vertex "
+                f"quadrature only), got mesh.degree = {m.degree}")
         if self.indenter.slide_mm > 0 and g.symmetry == "quarter":
             raise ValueError("indenter.slide_mm > 0 needs geometry.symmetry = 'half' or 'full'")
         return self

@@ -42,8 +42,8 @@ class PenaltyCoulomb:
     ----------
     k_n : float or fem.Constant
         Penalty stiffness (N/mm^3).
-    mu : float
-        Coulomb friction coefficient (-).
+    mu : float or fem.Constant
+        Coulomb friction coefficient (-); a Constant may change between steps (0 at build: frictionless forms).
     eps_slip_mm : float
         Regularisation slip (mm).
     g_act_mm : float
@@ -54,6 +54,7 @@ class PenaltyCoulomb:
     mu: float
     eps_slip_mm: float
     g_act_mm: float = 0.0
+    has_state = False  #: the regularised law carries nothing across steps
 
     # ---- UFL (the forms)
     def pressure_ufl(self, g):
@@ -62,11 +63,12 @@ class PenaltyCoulomb:
             return self.k_n * ufl.max_value(-g, 0.0)
         return self.k_n * ufl.conditional(ufl.lt(g, self.g_act_mm), self.g_act_mm - g, 0.0)
 
-    def traction_ufl(self, g, n, s_t=None):
-        """t = p n + t_T (MPa) as UFL; ``s_t`` the tangential slip (None: frictionless)."""
+    def traction_ufl(self, g, n, s_t=None, t_old=None):
+        """t = p n + t_T (MPa) as UFL; ``s_t`` the tangential slip (None: frictionless); ``t_old``
+        is ignored (no state; the argument is the stateful laws', :mod:`tkrwear_cli.contact.friction`)."""
         p = self.pressure_ufl(g)
         t = p * n
-        if s_t is not None and float(self.mu) > 0:
+        if s_t is not None and _value(self.mu) > 0:
             t = t - self.mu * p * s_t / ufl.sqrt(ufl.dot(s_t, s_t) + self.eps_slip_mm**2)
         return t
 
@@ -75,19 +77,19 @@ class PenaltyCoulomb:
         """p (MPa) of gaps g (mm)."""
         return _value(self.k_n) * np.maximum(self.g_act_mm - np.asarray(g, float), 0.0)
 
-    def friction_np(self, pressure_mpa, slip_mm) -> np.ndarray:
-        """t_T (MPa) of pressures (...,) and tangential slips (..., 3)."""
+    def friction_np(self, pressure_mpa, slip_mm, t_old=None, normal=None) -> np.ndarray:
+        """t_T (MPa) of pressures (...,) and tangential slips (..., 3); ``t_old``, ``normal`` ignored."""
         p = np.asarray(pressure_mpa, float)
         s = np.asarray(slip_mm, float)
-        if self.mu <= 0:
+        if _value(self.mu) <= 0:
             return np.zeros_like(s)
-        return -self.mu * (p / np.sqrt(np.sum(s * s, axis=-1) + self.eps_slip_mm**2))[..., None] * s
+        return -_value(self.mu) * (p / np.sqrt(np.sum(s * s, axis=-1) + self.eps_slip_mm**2))[..., None] * s
 
-    def nodal_state(self, X, du, surface_gap, rigid_increment):
+    def nodal_state(self, X, du, surface_gap, rigid_increment, t_old=None):
         """The law at nodes: gap_mm (n,), pressure_mpa (n,), slip_mm (n, 3), shear_traction_mpa (n, 3), normal (n, 3).
 
         ``X`` current positions (mm), ``du`` displacement increment since the last converged step,
-        ``surface_gap`` the surface's ``gap_np``, ``rigid_increment`` (3,) or (n, 3) (mm).
+        ``surface_gap`` the surface's ``gap_np``, ``rigid_increment`` (3,) or (n, 3) (mm); ``t_old`` ignored.
         """
         g, nrm = surface_gap(X)
         p = self.pressure_np(g)
@@ -102,10 +104,12 @@ def tangential_slip(u, u_old, n, rigid_increment):
     return ds - ufl.dot(ds, n) * n
 
 
-def contact_traction(u, u_old, surface, law: PenaltyCoulomb, rigid_increment):
+def contact_traction(u, u_old, surface, law: PenaltyCoulomb, rigid_increment, t_old=None):
     """Traction (MPa) exerted by ``surface`` (``gap_ufl(X) -> (g, n)``) on the deformable part,
-    evaluated at the current position X = x + u with ``law``."""
+    evaluated at the current position X = x + u with ``law`` (any law of
+    :mod:`tkrwear_cli.contact.friction`; ``t_old`` the committed traction of a stateful one)."""
     X = ufl.SpatialCoordinate(u.ufl_function_space().mesh) + u
     g, n = surface.gap_ufl(X)
-    return law.traction_ufl(g, n, tangential_slip(u, u_old, n, rigid_increment) if law.mu > 0 else None)
+    s_t = tangential_slip(u, u_old, n, rigid_increment) if _value(law.mu) > 0 else None
+    return law.traction_ufl(g, n, s_t, t_old)
 

@@ -21,9 +21,11 @@ from dolfinx.fem import petsc as fpetsc
 from mpi4py import MPI
 
 from tkrwear_cli.config.schema import RunConfig
-from tkrwear_cli.contact.penalty import PenaltyCoulomb, contact_traction
+from tkrwear_cli.contact.friction import make_contact_law
+from tkrwear_cli.contact.penalty import contact_traction
 from tkrwear_cli.contact.surfaces import Sphere
 from tkrwear_cli.errors import ConvergenceError
+from tkrwear_cli.fem.friction_state import FrictionState
 from tkrwear_cli.fem.mandel import strain_mandel, tangent_matrix
 from tkrwear_cli.fem.nonlinear import NewtonSolver
 from tkrwear_cli.fem.quadrature_material import QuadratureMaterial
@@ -76,6 +78,8 @@ class StepRecord:
     cutbacks: int
     max_plastic_strain: float
     wall_s: float
+    uzawa_updates: int = 0  #: Uzawa (augmented-Lagrangian) updates of the stick traction in the step
+    stick_residual_mm: float = float("nan")  #: the stuck nodes' remaining motion at the last update (mm)
     fields: dict = field(default_factory=dict, repr=False)
 
     def summary(self) -> dict:
@@ -104,11 +108,26 @@ class IndentationModel:
         self.sphere = Sphere(self.center, R)
         h_c = cfg.mesh.size_contact_mm
         self.k_n = cfg.contact.penalty_stiffness_factor * instantaneous_modulus_mpa(material) / h_c
-        self.law = PenaltyCoulomb(self.k_n, cfg.contact.friction_coefficient, cfg.contact.slip_regularisation_mm)
-        ds = ufl.Measure("ds", domain=msh, subdomain_data=facet_tags,
-                         metadata={"quadrature_degree": cfg.contact.quadrature_degree})
+        c = cfg.contact
+        #: the friction coefficient as a Constant (a benchmark may hold it at 0 during normal loading)
+        self.c_mu = fem.Constant(msh, float(c.friction_coefficient))
+        self.law = make_contact_law(c.friction_law, k_n=self.k_n, mu=self.c_mu,
+                                    eps_slip_mm=c.slip_regularisation_mm,
+                                    k_t=c.tangential_stiffness_factor * self.k_n)
+        #: the stateful law's committed traction (None for the regularised law or without friction)
+        self.friction = None
+        md = {"quadrature_degree": c.quadrature_degree}
+        if self.law.has_state and c.friction_coefficient > 0:
+            self.friction = FrictionState(self.V1, facet_tags, [SurfaceTag.CONTACT])
+            md = {"quadrature_degree": 1, "quadrature_rule": "vertex"}
+        ds = ufl.Measure("ds", domain=msh, subdomain_data=facet_tags, metadata=md)
         ds_c = ds(int(SurfaceTag.CONTACT))
-        t = contact_traction(self.u, self.u_old, self.sphere, self.law, self.dc)
+        t_old = self.friction.t_old if self.friction else None
+        t = contact_traction(self.u, self.u_old, self.sphere, self.law, self.dc, t_old)
+        if self.friction:
+            X_c = ufl.SpatialCoordinate(msh) + self.u
+            g_c, n_c = self.sphere.gap_ufl(X_c)
+            self.friction.bind(t - self.law.pressure_ufl(g_c) * n_c)
         v, du = ufl.TestFunction(self.V), ufl.TrialFunction(self.V)
         dx = self.qm.dx
         F_c = -ufl.inner(t, v) * ds_c
@@ -159,13 +178,18 @@ class IndentationModel:
         self.dc.value[:] = self.center.value - self._center_old
 
     def commit(self):
+        if self.friction:  # before u_old moves: t_T of the increment since the last commit
+            self.friction.commit()
         self.u_old.x.array[:] = self.u.x.array
         self.qm.commit()
         self._center_old = self.center.value.copy()
 
     def revert(self):
+        """Back to the committed state (displacement, material history, friction traction)."""
         self.u.x.array[:] = self.u_old.x.array
         self.qm.revert()
+        if self.friction:
+            self.friction.revert()
 
     def forces(self) -> tuple[float, float, float]:
         """(vertical contact force, tangential force along x, contact area), full model."""
@@ -196,12 +220,18 @@ class IndentationModel:
         """Pressure, slip over the step and shear traction at the contact-surface nodes (rank 0)."""
         self.u1.interpolate(self.u)
         u_n = self.sampler.sample(self.u1)
+        # the law on the increment since the last commit (what the forms solved), slip over the step
+        self.u1_old.interpolate(self.u_old)
+        u_c = self.sampler.sample(self.u1_old)  # collective, like every sample
+        t_old = self.sampler.sample(self.friction.t_old) if self.friction else None
         if u_n is None:
             return None
         X = self.sampler.points_mm + u_n
         center = self.center.value.copy()
-        gap, p, slip, shear, _ = self.law.nodal_state(
-            X, u_n - u_start, lambda Y: self.sphere.gap_np(Y, center), center - center_start)
+        gap, p, _, shear, nrm = self.law.nodal_state(
+            X, u_n - u_c, lambda Y: self.sphere.gap_np(Y, center), center - self._center_old, t_old)
+        ds = (u_n - u_start) - (center - center_start)
+        slip = ds - np.sum(ds * nrm, axis=1)[:, None] * nrm
         return {"node_ids": self.sampler.node_ids, "points_mm": self.sampler.points_mm,
                 "triangles": self.sampler.triangles, "nodal_area_mm2": self.sampler.nodal_area_mm2,
                 "displacement_mm": u_n, "gap_mm": gap, "pressure_mpa": p, "slip_mm": slip,
@@ -223,11 +253,14 @@ def _targets(cfg: RunConfig) -> list[tuple[str, float, float]]:
     return steps
 
 
-def run_indentation(model: IndentationModel, progress=None) -> tuple[list[StepRecord], ConvergenceError | None]:
+def run_indentation(model: IndentationModel, progress=None, targets=None,
+                    before_step=None) -> tuple[list[StepRecord], ConvergenceError | None]:
     """Step through the loading of ``model.cfg``; return the converged steps and any error.
 
     A failed step (Newton divergence or no force match) is halved up to
     ``solver.max_cutbacks`` times, reverting displacement and material history each time.
+    ``targets`` (default: the config's ramps, slides and unloading) are (kind, load_n, slide_mm)
+    steps, e.g. a slide out and back; ``before_step(i, kind, load_n, slide_mm)`` runs before each.
     """
     cfg, mat = model.cfg, model.material
     r_eff = effective_radius_mm(cfg)
@@ -235,16 +268,21 @@ def run_indentation(model: IndentationModel, progress=None) -> tuple[list[StepRe
     model.commit()
     records: list[StepRecord] = []
     d_done, slide_done, load_done = 0.0, 0.0, 0.0
-    for i, (kind, load, slide) in enumerate(_targets(cfg)):
+    for i, (kind, load, slide) in enumerate(_targets(cfg) if targets is None else targets):
+        if before_step is not None:
+            before_step(i, kind, load, slide)
         t0 = time.perf_counter()
         step_start = model.step_start()
-        cut, n_newton, n_force, frac = 0, 0, 0, 1.0
+        cut, n_newton, n_force, frac, n_uzawa, stick_res = 0, 0, 0, 1.0, 0, float("nan")
         goal_load, goal_slide = load, slide
         while True:
             sub_load = load_done + frac * (goal_load - load_done)
             sub_slide = slide_done + frac * (goal_slide - slide_done)
             model.qm.dt_s = cfg.loading.step_time_s * frac
             ok, d, nn, nf = _force_control(model, sub_load, sub_slide, d_done, load_done, r_eff, mat)
+            if ok and model.friction is not None and cfg.contact.uzawa_iterations > 0:
+                ok, d, nn2, nf2, n_aug, stick_res = _augment(model, sub_load, sub_slide, d, r_eff, mat)
+                nn, nf, n_uzawa = nn + nn2, nf + nf2, n_uzawa + n_aug
             n_newton += nn
             n_force += nf
             if ok:
@@ -264,11 +302,35 @@ def run_indentation(model: IndentationModel, progress=None) -> tuple[list[StepRe
             frac *= 0.5
         rec = _record(model, i, kind, load_done, d_done, slide_done, n_newton, n_force, cut,
                       time.perf_counter() - t0, step_start)
+        rec.uzawa_updates, rec.stick_residual_mm = n_uzawa, stick_res
         model.commit()
         records.append(rec)
         if progress:
             progress(rec)
     return records, None
+
+
+def _augment(model, load, slide, d, r_eff, mat):
+    """Uzawa loop of the return map: update the stick traction and re-solve until the stuck
+    nodes' remaining motion max |Delta t| / k_t (mm) is below ``contact.uzawa_tol_mm``.
+
+    Returns (ok, d, Newton iterations, force iterations, updates, last remaining motion in mm);
+    after ``contact.uzawa_iterations`` updates the step is accepted with the motion it has (recorded).
+    """
+    c = model.cfg.contact
+    k_t = c.tangential_stiffness_factor * model.k_n
+    n_newton = n_force = 0
+    res = float("nan")
+    for k in range(c.uzawa_iterations):
+        res = model.friction.augment() / k_t
+        if res <= c.uzawa_tol_mm:
+            model.friction.undo_augment()  # the converged state solved with the previous multiplier
+            return True, d, n_newton, n_force, k + 1, res
+        ok, d, nn, nf = _force_control(model, load, slide, d, load, r_eff, mat)
+        n_newton, n_force = n_newton + nn, n_force + nf
+        if not ok:
+            return False, d, n_newton, n_force, k + 1, res
+    return True, d, n_newton, n_force, c.uzawa_iterations, res
 
 
 def _force_control(model, load, slide, d_prev, load_prev, r_eff, mat):

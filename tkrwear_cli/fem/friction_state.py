@@ -1,0 +1,105 @@
+"""The one adapter of a stateful friction law to DOLFINx: its committed traction as a P1 Function.
+
+A law of :mod:`tkrwear_cli.contact.friction` with ``has_state`` (the return map) reads the
+committed tangential traction t_old (MPa) of its contact surface. :class:`FrictionState` holds it
+as a P1 vector Function ``t_old`` on the cells next to the surface's facets; the forms use it in
+UFL, :meth:`commit` sets it to the converged step's t_T (the same UFL expression interpolated at
+the vertices), :meth:`augment` does the same without committing (the Uzawa multiplier update
+of an augmented-Lagrangian step), :meth:`revert` restores the committed value on a cut-back, and
+``array`` / ``load`` carry it through checkpoints.
+
+Exactness (labelled): with vertex quadrature on the contact facets and P1 displacements the
+integrand is evaluated at the vertices, where a P1 Function equals its nodal value, so the
+committed state is the traction the forms used at every quadrature point. With Gauss
+quadrature (P2 displacements) it would be an interpolation; the solvers refuse that combination.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from dolfinx import fem, mesh as dmesh
+from mpi4py import MPI
+
+
+class FrictionState:
+    """Committed tangential traction (MPa) of one contact surface, a P1 vector Function.
+
+    Parameters
+    ----------
+    V1 : fem.FunctionSpace
+        P1 vector space of the deformable part.
+    facet_tags : dolfinx.mesh.MeshTags
+        Facet tags of the mesh.
+    tags : iterable of int
+        Tags of the surface's facets.
+    name : str
+        Name of the Function (written in checkpoints and debug output).
+    """
+
+    def __init__(self, V1, facet_tags, tags, name: str = "friction_traction_mpa"):
+        msh = V1.mesh
+        fdim = msh.topology.dim - 1
+        msh.topology.create_connectivity(fdim, fdim + 1)
+        facets = np.unique(np.concatenate([facet_tags.find(int(t)) for t in tags])).astype(np.int32)
+        self.cells = np.unique(dmesh.compute_incident_entities(msh.topology, facets, fdim, fdim + 1)).astype(np.int32)
+        self.V1 = V1
+        self.t_old = fem.Function(V1, name=name)
+        self._tmp = fem.Function(V1)
+        self._committed = np.zeros_like(self.t_old.x.array)
+        self._expr = None
+
+    def bind(self, tangential_traction_ufl) -> None:
+        """Compile the UFL t_T (MPa) of the forms that :meth:`commit` interpolates."""
+        self._expr = fem.Expression(tangential_traction_ufl, self.V1.element.interpolation_points)
+
+    def _evaluate(self) -> None:
+        if self._expr is None:
+            raise RuntimeError("FrictionState used before bind")
+        self._tmp.x.array[:] = 0.0
+        self._tmp.interpolate(self._expr, cells0=self.cells)
+        self._tmp.x.scatter_forward()
+
+    def augment(self) -> float:
+        """Uzawa update of the multiplier: t_old <- t_T of the current state, not committed.
+
+        Returns max |Delta t| (MPa) over the mesh (all ranks): divided by k_t it is the largest
+        motion (mm) a stuck node still has in the current solve (0 at the fixed point, where
+        t_T = t_old - k_t ds_T gives ds_T = 0 for every stuck node).
+        """
+        self._evaluate()
+        d = self._tmp.x.array - self.t_old.x.array
+        local = float(np.max(np.abs(d), initial=0.0))
+        self._prev = self.t_old.x.array.copy()
+        self.t_old.x.array[:] = self._tmp.x.array
+        return self.V1.mesh.comm.allreduce(local, op=MPI.MAX)
+
+    def undo_augment(self) -> None:
+        """Back to the multiplier before the last :meth:`augment` (the one the current state solved with)."""
+        self.t_old.x.array[:] = self._prev
+
+    def commit(self) -> None:
+        """t_old <- t_T of the current (converged) state at the surface's vertices; committed."""
+        self._evaluate()
+        self.t_old.x.array[:] = self._tmp.x.array
+        self._committed[:] = self._tmp.x.array
+
+    def revert(self) -> None:
+        """Back to the committed traction (after Uzawa updates of a step that is cut back)."""
+        self.t_old.x.array[:] = self._committed
+
+    def reset(self) -> None:
+        """No committed traction (the unloaded start)."""
+        self.t_old.x.array[:] = 0.0
+        self._committed[:] = 0.0
+
+    @property
+    def array(self) -> np.ndarray:
+        """A copy of this rank's committed values (for a checkpoint)."""
+        return self.t_old.x.array.copy()
+
+    def load(self, values: np.ndarray) -> None:
+        """Make ``values`` (from :attr:`array`) the committed traction."""
+        if values.shape != self.t_old.x.array.shape:
+            raise ValueError("checkpoint: the friction state does not match this model's partition")
+        self.t_old.x.array[:] = values
+        self._committed[:] = values
