@@ -1,8 +1,9 @@
 """UFL forms of the insert between the posed femur condyles and the fixed tray.
 
 Penalty contact with vertex quadrature on the contact facets, active below a gap of ``G_ACT``,
-regularised Coulomb friction on the slip increment since the last converged (sub)step (the
-contact of the package docstring). ``build_forms`` gives the weak residual, its Jacobian and
+Coulomb friction on the slip increment since the last converged (sub)step by the law
+``contact.friction_law`` (regularised, or the return map whose committed traction is the
+model's ``friction_states``, one per contact tag; :mod:`tkrwear_cli.contact.friction`). ``build_forms`` gives the weak residual, its Jacobian and
 the border terms of the bordered Newton on (u, d_medial, d_lateral, t_x).
 """
 
@@ -14,7 +15,8 @@ import ufl
 from dolfinx import fem
 from mpi4py import MPI
 
-from tkrwear_cli.contact.penalty import PenaltyCoulomb, tangential_slip
+from tkrwear_cli.contact.friction import make_contact_law
+from tkrwear_cli.contact.penalty import tangential_slip
 from tkrwear_cli.contact.surfaces import Plane
 from tkrwear_cli.fem.mandel import strain_mandel, tangent_matrix
 from tkrwear_cli.contact.rigid_parts import Intersection, RoundedRectWall
@@ -22,15 +24,21 @@ from tkrwear_cli.contact.rigid_parts import Intersection, RoundedRectWall
 G_ACT = 1e-6  #: mm, gap below which the penalty is active (seated faces at g = 0 are active)
 
 
-def contact_law(k_n, mu, eps) -> PenaltyCoulomb:
-    """The knee's contact law: penalty + regularised Coulomb, active for g < G_ACT (the forms and
-    the written fields both use it, :mod:`tkrwear_cli.contact.penalty`)."""
-    return PenaltyCoulomb(k_n, mu, eps, G_ACT)
+def contact_law(k_n, mu, eps, law: str = "regularised", k_t=None):
+    """The knee's contact law ``law`` (penalty + Coulomb friction), active for g < G_ACT (the forms and
+    the written fields both use it, :mod:`tkrwear_cli.contact.friction`)."""
+    return make_contact_law(law, k_n=k_n, mu=mu, eps_slip_mm=eps, k_t=k_t, g_act_mm=G_ACT)
 
 
-def _penalty_traction(g, n, u, u_old, dc, k_n, mu, eps):
-    """Traction of :func:`contact_law` at gap g, normal n (UFL)."""
-    return contact_law(k_n, mu, eps).traction_ufl(g, n, tangential_slip(u, u_old, n, dc) if mu > 0 else None)
+def _penalty_traction(g, n, u, u_old, dc, k_n, mu, eps, law="regularised", k_t=None, state=None):
+    """Traction of :func:`contact_law` at gap g, normal n (UFL); ``state`` the contact tag's
+    ``FrictionState`` of a stateful law, bound here to the t_T it commits."""
+    cl = contact_law(k_n, mu, eps, law, k_t)
+    t = cl.traction_ufl(g, n, tangential_slip(u, u_old, n, dc) if mu > 0 else None,
+                        None if state is None else state.t_old)
+    if state is not None:
+        state.bind(t - cl.pressure_ufl(g) * n)
+    return t
 
 
 def _tray_gap_ufl(piece, X, ramp, interference):
@@ -75,7 +83,8 @@ def build_forms(model, ft) -> KneeForms:
     ``qm``, ``condyles`` and ``tray_pieces``, the pose constants (``c_psi, c_phi, c_ty`` now and
     ``c_psi0, c_phi0, c_ty0`` at the last converged state), the border unknowns ``c_par`` and
     ``c_par0``, the interference ramp ``c_ramp``, ``interference``, ``k_n``, ``mu_a``, ``mu_b``,
-    ``eps`` and ``x_load``; ``ft`` are the facet tags. Changes nothing on the model.
+    ``eps``, the friction law (``friction_law``, ``k_t``, ``friction_states`` by facet tag) and
+    ``x_load``; ``ft`` are the facet tags. Binds the friction states' commit expressions.
     """
     msh, comm = model.msh, model.comm
     mu_a, mu_b, eps = model.mu_a, model.mu_b, model.eps
@@ -96,7 +105,8 @@ def build_forms(model, ft) -> KneeForms:
         g, n = cond.gap_ufl(X, model.c_psi, model.c_phi, model.c_ty, dvar[j], tx)
         xi = cond.to_femur_ufl(X, model.c_psi, model.c_phi, model.c_ty, dvar[j], tx)
         dc = X - cond.to_world_ufl(xi, model.c_psi0, model.c_phi0, model.c_ty0, model.c_par0[j], tx0)
-        t = _penalty_traction(g, n, u, u_old, dc, model.k_n, mu_a, eps)
+        t = _penalty_traction(g, n, u, u_old, dc, model.k_n, mu_a, eps, model.friction_law, model.k_t,
+                              model.friction_states.get(int(cond.acts_on)))
         F_c = F_c - ufl.inner(t, v) * dsj
         B_d.append(-ufl.inner(ufl.diff(t, dvar[j]), v) * dsj)
         B_x = B_x - ufl.inner(ufl.diff(t, tx), v) * dsj
@@ -117,7 +127,8 @@ def build_forms(model, ft) -> KneeForms:
         if comm.allreduce(len(ft.find(tag)), MPI.SUM) == 0:
             continue
         g, n = _tray_gap_ufl(piece, X, model.c_ramp, model.interference)
-        t = _penalty_traction(g, n, u, u_old, zero, model.k_n, mu_b, eps)
+        t = _penalty_traction(g, n, u, u_old, zero, model.k_n, mu_b, eps, model.friction_law, model.k_t,
+                              model.friction_states.get(tag))
         F_c = F_c - ufl.inner(t, v) * ds(tag)
         tray_fz = tray_fz + t[2] * ds(tag)
         tray_by_tag[tag] = piece

@@ -55,21 +55,44 @@ class Measures:
     def start_cycle_reference(self):
         self._u_ref = (self._sample(self.s_back, self.u), self._sample(self.s_per, self.u))
 
+    def _law(self, mu):
+        """The contact law of the forms with friction coefficient ``mu``."""
+        return contact_law(self.k_n, mu, self.eps, self.friction_law, self.k_t)
+
     def frame_fields(self, kin_start: Kinematics, par_start, u_art0, u_back0):
-        """Nodal fields of the frame (rank 0, else None) and the micromotion measures."""
+        """Nodal fields of the frame (rank 0, else None) and the micromotion measures.
+
+        Slips are over the frame. The shear traction is the law's on the same increment
+        (regularised), or, for the stateful return map, on the increment since the last commit
+        with the committed traction of each contact tag (what the forms solved).
+        """
         ua, ub, up = (self._sample(s, self.u) for s in (self.s_art, self.s_back, self.s_per))
+        stateful = bool(self.friction_states)
+        if stateful:  # collective samples first
+            ua_c, ub_c = self._sample(self.s_art, self.u_old), self._sample(self.s_back, self.u_old)
+            t_art = [self._sample(self.s_art, self.friction_states[int(c.acts_on)].t_old)
+                     if int(c.acts_on) in self.friction_states else None for c in self.condyles]
+            tag_b = int(self.tray_pieces[0].acts_on)
+            t_back = self._sample(self.s_back, self.friction_states[tag_b].t_old) \
+                if tag_b in self.friction_states else None
         if self.comm.rank != 0:
             return None
         out = {}
         # articular: each node against the nearer condyle
         X = self.s_art.points_mm + ua
         best = None
+        law_a = self._law(self.mu_a)
         for j, cond in enumerate(self.condyles):
             pose_new = self.pose(self.kin, j)
             pose_old = (kin_start.psi, kin_start.phi, kin_start.ty, par_start[j], par_start[2])
             dc = cond.rigid_increment_np(X, pose_old, pose_new)
-            st = contact_law(self.k_n, self.mu_a, self.eps).nodal_state(
-                X, ua - u_art0, lambda Y: cond.gap_np(Y, *pose_new), dc)
+            gap = lambda Y, pose_new=pose_new, cond=cond: cond.gap_np(Y, *pose_new)  # noqa: E731
+            st = list(law_a.nodal_state(X, ua - u_art0, gap, dc))
+            if stateful:
+                pose_c = (float(self.c_psi0.value), float(self.c_phi0.value), float(self.c_ty0.value),
+                          float(self.c_par0[j].value), float(self.c_par0[2].value))
+                dc_c = cond.rigid_increment_np(X, pose_c, pose_new)
+                st[3] = law_a.nodal_state(X, ua - ua_c, gap, dc_c, t_art[j])[3]
             if best is None:
                 best = list(st)
             else:
@@ -80,7 +103,10 @@ class Measures:
                             "shear_traction_mpa": best[3], "displacement_mm": ua}
         Xb = self.s_back.points_mm + ub
         plane = self.tray_pieces[0]
-        st = contact_law(self.k_n, self.mu_b, self.eps).nodal_state(Xb, ub - u_back0, plane.gap_np, np.zeros(3))
+        law_b = self._law(self.mu_b)
+        st = list(law_b.nodal_state(Xb, ub - u_back0, plane.gap_np, np.zeros(3)))
+        if stateful:
+            st[3] = law_b.nodal_state(Xb, ub - ub_c, plane.gap_np, np.zeros(3), t_back)[3]
         out["backside"] = {"gap_mm": st[0], "pressure_mpa": st[1], "slip_mm": st[2],
                            "shear_traction_mpa": st[3], "displacement_mm": ub}
         rb, rp = self._u_ref

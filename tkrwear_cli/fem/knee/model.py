@@ -12,6 +12,7 @@ from mpi4py import MPI
 
 from tkrwear_cli.config.knee import KneeRunConfig
 from tkrwear_cli.fem.bordered import BorderedNewton
+from tkrwear_cli.fem.friction_state import FrictionState
 from tkrwear_cli.fem.knee.forms import build_forms
 from tkrwear_cli.fem.knee.kinematics import Kinematics, PosedCondyle
 from tkrwear_cli.fem.knee.measures import Measures
@@ -70,6 +71,10 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
         eps = cfg.contact.slip_regularisation_mm
         mu_a, mu_b = cfg.contact.friction_coefficient, cfg.contact.backside_friction
         self.mu_a, self.mu_b, self.eps = mu_a, mu_b, eps
+        #: the friction law (contact.friction_law), its tangential stiffness (N/mm^3) and, for the
+        #: stateful return map, the committed traction of each contact tag (fem/friction_state.py)
+        self.friction_law = cfg.contact.friction_law
+        self.k_t = cfg.contact.tangential_stiffness_factor * self.k_n
         C = lambda v: fem.Constant(msh, float(v))  # noqa: E731
         # pose constants: now (psi, phi, ty) and at the last converged state
         self.c_psi, self.c_phi, self.c_ty = C(0), C(0), C(0)
@@ -85,7 +90,8 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
         W = cfg.tray.tray_ml_width_mm
         self.x_load = cfg.gait.axial_offset_medial_fraction * W
 
-        forms = build_forms(self, ft)
+        self.friction_states = self._friction_states(ft)
+        forms = build_forms(self, ft)  # binds friction_states
         self._fz_forms, self._tray_fz, self.tray_by_tag = forms.fz_forms, forms.tray_fz, forms.tray_by_tag
         #: ML of the femur: "free" (ISO 14243-3; third unknown, G3 = 0) or "fixed" at t_x = 0
         self.ml_free = cfg.gait.femur_ml == "free"
@@ -112,6 +118,20 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
         self._k_ml = None  # dG3/dt_x (N/mm) of the last equilibrium (free ML)
         self.start_residuals = None  # (|R|, G - g) of the last predicted start, when evaluated
         self.hint_preferred = True  # the hint is this geometry's own previous cycle (prefer_cycle_predictor)
+
+    def _friction_states(self, ft) -> dict:
+        """A ``FrictionState`` per contact tag with facets and friction, for a stateful law; else {}."""
+        from tkrwear_cli.contact.friction import make_contact_law
+
+        if not make_contact_law(self.friction_law, k_n=self.k_n, mu=0.0, eps_slip_mm=self.eps, k_t=self.k_t).has_state:
+            return {}
+        tags = [(int(c.acts_on), self.mu_a) for c in self.condyles]
+        tags += [(int(p.acts_on), self.mu_b) for p in self.tray_pieces]
+        out = {}
+        for tag, mu in tags:
+            if mu > 0 and self.comm.allreduce(len(ft.find(tag)), MPI.SUM) > 0 and tag not in out:
+                out[tag] = FrictionState(self.V1, ft, [tag], name=f"friction_traction_{tag}_mpa")
+        return out
 
     # ------------------------------------------------------------------ state
     def pose(self, kin: Kinematics, j: int, par=None):
@@ -150,6 +170,8 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
             self.u_prev.x.array[:] = self.u_old.x.array
             self.par_prev = list(self.par)
             self._step_len = float(step_len)
+        for st in self.friction_states.values():  # before u_old moves: t_T of the increment since the last commit
+            st.commit()
         self.u_old.x.array[:] = self.u.x.array
         self.qm.commit()
         self.kin = kin
@@ -163,7 +185,8 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
         return {"u": self.u_old.x.array.copy(), "u_prev": self.u_prev.x.array.copy(), "kin": self.kin,
                 "par": list(self.par), "par_prev": self.par_prev, "step_len": self._step_len,
                 "ramp": float(self.c_ramp.value), "material_state": self.qm.state.copy(),
-                "n_dofs_local": int(self.u.x.array.size)}
+                "n_dofs_local": int(self.u.x.array.size),
+                "friction": {tag: st.array for tag, st in self.friction_states.items()}}
 
     def load_state(self, d: dict) -> None:
         """Make ``d`` (from ``state_dict``) the committed state."""
@@ -177,11 +200,19 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
         self.qm.state = d["material_state"].copy()
         self.qm.revert()
         self.commit(d["kin"])
+        fr = d.get("friction", {})
+        if set(fr) != set(self.friction_states):
+            raise ValueError(f"checkpoint: its friction state (tags {sorted(fr)}) does not match this model's "
+                             f"contact.friction_law = {self.friction_law!r} (tags {sorted(self.friction_states)})")
+        for tag, st in self.friction_states.items():  # the committed traction, not the one commit evaluated
+            st.load(fr[tag])
         self.par_prev, self._step_len = d["par_prev"], d["step_len"]
 
     def revert(self):
         self.u.x.array[:] = self.u_old.x.array
         self.qm.revert()
+        for st in self.friction_states.values():
+            st.revert()
         for c, d in zip(self.c_par, self.par):
             c.value = d
 

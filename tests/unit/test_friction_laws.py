@@ -1,0 +1,114 @@
+"""Friction laws (contact/friction.py): the return map against hand-computed answers, its UFL twin
+against its NumPy twin, the FrictionState adapter's commit / Uzawa / revert, and Mindlin's formulas."""
+
+import math
+
+import dolfinx_solver  # noqa: F401
+import numpy as np
+import pytest
+import ufl
+from dolfinx import fem, mesh
+from mpi4py import MPI
+
+from tkrwear_cli.contact import mindlin
+from tkrwear_cli.contact.friction import FRICTION_LAWS, ReturnMapCoulomb, make_contact_law
+from tkrwear_cli.contact.penalty import PenaltyCoulomb
+
+N = np.array([[0.0, 0.0, 1.0]])
+
+
+def test_return_map_sticks_inside_the_cone_and_returns_radially_outside():
+    law = ReturnMapCoulomb(k_n=1000.0, mu=0.5, k_t=200.0)
+    p = np.array([10.0])  # mu p = 5 MPa
+    # stick: trial = t_old - k_t ds = (1, 0, 0) - 200 * (-0.01, 0, 0) = (3, 0, 0), |3| < 5
+    t = law.friction_np(p, np.array([[-0.01, 0.0, 0.0]]), np.array([[1.0, 0.0, 0.0]]), N)
+    assert np.allclose(t, [[3.0, 0.0, 0.0]])
+    # slip: trial (3, 4, 0) + (0, 4, 0) -> |(3, 8)| = 8.54 > 5: radial return to 5 along the trial
+    t = law.friction_np(p, np.array([[0.0, -0.02, 0.0]]), np.array([[3.0, 4.0, 0.0]]), N)
+    assert np.allclose(t, 5.0 * np.array([[3.0, 8.0, 0.0]]) / math.hypot(3, 8))
+    # the committed traction is projected on the current tangent plane: its normal part drops out
+    t = law.friction_np(p, np.zeros((1, 3)), np.array([[1.0, 0.0, 2.0]]), N)
+    assert np.allclose(t, [[1.0, 0.0, 0.0]])
+    # no pressure: no friction
+    assert np.allclose(law.friction_np(np.zeros(1), np.array([[1e-3, 0, 0]]), np.array([[1.0, 0, 0]]), N), 0.0)
+
+
+def test_regularised_law_never_sticks_where_the_return_map_does():
+    """The regularised law needs slip for any traction: |t| = mu p s / sqrt(s^2 + eps^2)."""
+    reg = PenaltyCoulomb(1000.0, 0.5, 1e-3)
+    s = np.array([[1e-3, 0.0, 0.0]])
+    assert np.linalg.norm(reg.friction_np(np.array([10.0]), s)) == pytest.approx(5.0 / math.sqrt(2))
+    assert not reg.has_state and ReturnMapCoulomb(1.0, 0.1, 1.0).has_state
+
+
+def test_registry_builds_each_named_law_and_refuses_others():
+    assert set(FRICTION_LAWS) == {"regularised", "return_map"}
+    assert isinstance(make_contact_law("regularised", k_n=1.0, mu=0.1, eps_slip_mm=1e-3), PenaltyCoulomb)
+    assert isinstance(make_contact_law("return_map", k_n=1.0, mu=0.1, eps_slip_mm=1e-3, k_t=2.0), ReturnMapCoulomb)
+    with pytest.raises(ValueError, match="expected one of regularised, return_map"):
+        make_contact_law("coulomb", k_n=1.0, mu=0.1, eps_slip_mm=1e-3)
+
+
+def _cube():
+    from tkrwear_cli.fem.friction_state import FrictionState
+
+    msh = mesh.create_unit_cube(MPI.COMM_WORLD, 2, 2, 2)
+    fdim = 2
+    top = mesh.locate_entities_boundary(msh, fdim, lambda x: np.isclose(x[2], 1.0))
+    ft = mesh.meshtags(msh, fdim, top, np.full(len(top), 7, dtype=np.int32))
+    V1 = fem.functionspace(msh, ("Lagrange", 1, (3,)))
+    return msh, V1, FrictionState(V1, ft, [7])
+
+
+def test_ufl_twin_equals_numpy_twin_at_the_vertices_and_state_commits_reverts():
+    """The UFL law interpolated at the vertices (what FrictionState commits) equals the NumPy law."""
+    msh, V1, st = _cube()
+    law = ReturnMapCoulomb(k_n=100.0, mu=0.3, k_t=50.0)
+    x = ufl.SpatialCoordinate(msh)
+    g = -0.05 * (1 + x[0])  # penetration 0.05-0.1 mm: p = 5-10 MPa
+    n = ufl.as_vector([0.0, 0.0, 1.0])
+    slip = fem.Function(V1)
+    slip.interpolate(lambda X: np.vstack([-0.04 * X[1], 0.01 * X[0], 0 * X[0]]))  # sticks for small y
+    st.t_old.interpolate(lambda X: np.vstack([0.5 + 0 * X[0], 0 * X[0], 0.3 + 0 * X[0]]))
+    st._committed[:] = st.t_old.x.array
+    st.bind(law.tangential_ufl(law.pressure_ufl(g), n, slip, st.t_old))
+    X = V1.tabulate_dof_coordinates()
+    gx = -0.05 * (1 + X[:, 0])
+    p = law.pressure_np(gx)
+    t0 = st.t_old.x.array.reshape(-1, 3).copy()
+    expect = law.friction_np(p, slip.x.array.reshape(-1, 3), t0, np.tile(N, (len(p), 1)))
+    top = np.isclose(X[:, 2], 1.0)
+    change = st.augment()  # Uzawa update: not committed
+    got = st.t_old.x.array.reshape(-1, 3)
+    assert np.allclose(got[top], expect[top], atol=1e-12)
+    stuck = np.linalg.norm(expect[top], axis=1) < 0.3 * p[top] * (1 - 1e-9)
+    assert stuck.any() and (~stuck).any()  # both branches are exercised
+    assert change == pytest.approx(np.abs(expect[top] - t0[top]).max())
+    st.revert()
+    assert np.allclose(st.t_old.x.array.reshape(-1, 3), t0)
+    st.commit()
+    st.revert()  # the committed value is now the new one
+    assert np.allclose(st.t_old.x.array.reshape(-1, 3)[top], expect[top])
+
+
+def test_mindlin_formulas_reduce_to_their_limits():
+    a, p0 = mindlin.hertz_contact(665.0, 35.0, 680.0, 0.46)
+    assert (a, p0) == pytest.approx((2.725, 42.75), abs=5e-3)  # the config comment's rounded values
+    assert mindlin.stick_radius_mm(a, 0.0) == a and mindlin.stick_radius_mm(a, 1.0) == 0.0
+    # integral of Cattaneo's q over the contact equals Q = mu P (1 - (c/a)^3)
+    r = np.linspace(0, a, 20001)
+    for ratio in (0.25, 0.75):
+        c = mindlin.stick_radius_mm(a, ratio)
+        q = mindlin.cattaneo_traction_mpa(r, a, c, 0.3, p0)
+        Q = float(np.sum(0.5 * (q[1:] * r[1:] + q[:-1] * r[:-1]) * np.diff(r))) * 2 * math.pi
+        assert Q == pytest.approx(ratio * 0.3 * 665.0, rel=1e-4)
+        # q in the stick zone stays below mu p; in the slip zone it equals mu p
+        p = p0 * np.sqrt(1 - (r / a) ** 2)
+        assert np.all(q[r < c] < 0.3 * p[r < c]) and np.allclose(q[r > c], 0.3 * p[r > c])
+    # small Q: delta = Q (2 - nu) / (8 G a) (full-stick compliance); unloading to -Q* mirrors loading
+    G = 680.0 / (2 * 1.46)
+    assert mindlin.mindlin_travel_mm(1e-3, 0.3, 665.0, a, 680.0, 0.46) == pytest.approx(1e-3 * 1.54 / (8 * G * a),
+                                                                                       rel=1e-5)
+    qs = 0.6 * 0.3 * 665.0
+    d_star = mindlin.mindlin_travel_mm(qs, 0.3, 665.0, a, 680.0, 0.46)
+    assert mindlin.unloading_travel_mm(-qs, qs, 0.3, 665.0, a, 680.0, 0.46) == pytest.approx(-d_star)
