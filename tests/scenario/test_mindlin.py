@@ -35,7 +35,7 @@ nu = 0.3
 [contact]
 friction_coefficient = 0.3
 friction_law = "{law}"
-uzawa_iterations = {uzawa}
+{uzawa}
 [mesh]
 size_contact_mm = {h}
 size_far_mm = 5.0
@@ -47,14 +47,14 @@ degree = 1
 @pytest.fixture(scope="module")
 def block(tmp_path_factory):
     d = tmp_path_factory.mktemp("mindlin")
-    (d / "cfg.toml").write_text(CFG.format(law="return_map", uzawa=10, h=H_MM))
+    (d / "cfg.toml").write_text(CFG.format(law="return_map", uzawa="uzawa_iterations = 10", h=H_MM))
     run_mesh(d / "cfg.toml", d / "run", progress=quiet)
     return d
 
 
 def _run(d, law, uzawa, ratios, back=()):
     p = d / f"{law}{uzawa}.toml"
-    p.write_text(CFG.format(law=law, uzawa=uzawa, h=H_MM))
+    p.write_text(CFG.format(law=law, uzawa=f"uzawa_iterations = {uzawa}" if uzawa else "", h=H_MM))
     cfg = load_config(p)
     with gmsh_session("read") as gmsh:
         gmsh.open(str(d / "run/mesh" / MESH_FILE))

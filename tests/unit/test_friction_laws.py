@@ -112,3 +112,34 @@ def test_mindlin_formulas_reduce_to_their_limits():
     qs = 0.6 * 0.3 * 665.0
     d_star = mindlin.mindlin_travel_mm(qs, 0.3, 665.0, a, 680.0, 0.46)
     assert mindlin.unloading_travel_mm(-qs, qs, 0.3, 665.0, a, 680.0, 0.46) == pytest.approx(-d_star)
+
+
+@pytest.mark.parametrize("contact, needle", [
+    ({"friction_law": "regularised", "tangential_stiffness_factor": 2.0},
+     "contact.tangential_stiffness_factor: given, but contact.friction_law = 'regularised' does not use it"),
+    ({"friction_law": "return_map", "slip_regularisation_mm": 1e-3},
+     "contact.slip_regularisation_mm: given, but contact.friction_law = 'return_map' does not use it"),
+    ({"friction_law": "return_map", "uzawa_tol_mm": 1e-4}, "uzawa_tol_mm: given"),
+    ({"friction_law": "return_map", "friction_coefficient": 0.3}, "needs mesh.degree = 1"),
+])
+def test_benchmark_config_refuses_settings_the_chosen_law_ignores(contact, needle):
+    from tkrwear_cli.config.load import validate
+    from tkrwear_cli.errors import TkrwearError
+
+    data = {"geometry": {"kind": "block"}, "mesh": {"degree": 2}, "contact": contact}
+    with pytest.raises(TkrwearError) as e:
+        validate(data, "cfg.toml")
+    assert needle in str(e.value) and "\n" not in str(e.value).strip()
+
+
+def test_knee_config_refuses_the_return_map_on_the_rigid_path_and_unused_settings():
+    from tkrwear_cli.config.knee import KneeRunConfig
+
+    from conftest import amk_config
+
+    assert amk_config(contact={"friction_law": "return_map"}).contact.friction_law == "return_map"
+    with pytest.raises(ValueError, match="rigid-body fast path"):
+        amk_config(material={"name": "rigid_j2rb"}, contact={"friction_law": "return_map"})
+    with pytest.raises(ValueError, match="slip_regularisation_mm: given"):
+        amk_config(contact={"friction_law": "return_map", "slip_regularisation_mm": 1e-3})
+    assert KneeRunConfig  # the schema the design files are validated against

@@ -86,6 +86,11 @@ class KneeContactSection(Section):
     tangential_stiffness_factor: float = Field(
         1.0, gt=0, le=1e3, description="return_map: tangential penalty k_t = factor * k_n (N/mm^3); a stuck "
         "node moves |t_T| / k_t elastically")
+    uzawa_iterations: int = Field(
+        0, ge=0, le=50, description="return_map: augmented-Lagrangian (Uzawa) updates of the stick traction per "
+        "(sub)step, removing the elastic stick motion |t_T| / k_t; 0: plain return map")
+    uzawa_tol_mm: float = Field(1e-5, gt=0, le=1e-2, description="return_map with uzawa_iterations > 0: stop when "
+                                "the multiplier change / k_t (the stuck nodes' remaining motion) is below this")
 
     @property
     def backside_friction(self) -> float:
@@ -126,6 +131,21 @@ class KneeRunConfig(KneeDesign):
         default_factory=dict,
         description="test conditions of the measured data: name -> config overrides (section.key=value), "
                     "e.g. double_ie = ['gait.ie_rotation_scale=2']; 'default' is the config itself")
+
+    @model_validator(mode="after")
+    def _friction_law_settings(self):
+        c = self.contact
+        if c.friction_law == "return_map" and self.material.name.startswith("rigid_"):
+            raise ValueError(f"contact.friction_law = 'return_map': the rigid-body fast path (material.name = "
+                             f"{self.material.name!r}) has only the regularised law; expected 'regularised'")
+        unused = {"regularised": ("tangential_stiffness_factor", "uzawa_iterations", "uzawa_tol_mm"),
+                  "return_map": ("slip_regularisation_mm",) + (("uzawa_tol_mm",) if not c.uzawa_iterations else ())}
+        for key in unused[c.friction_law]:
+            if key in c.model_fields_set:
+                raise ValueError(f"contact.{key}: given, but contact.friction_law = {c.friction_law!r}"
+                                 f"{' without uzawa_iterations' if c.friction_law == 'return_map' and key == 'uzawa_tol_mm' else ''}"
+                                 " does not use it")
+        return self
 
     @model_validator(mode="after")
     def _conditions_valid(self):

@@ -169,6 +169,19 @@ class RunConfig(Section):
             )
         if m.size_far_mm < m.size_contact_mm:
             raise ValueError("mesh.size_far_mm must be >= mesh.size_contact_mm")
+        c = self.contact
+        unused = {"regularised": ("tangential_stiffness_factor", "uzawa_iterations", "uzawa_tol_mm"),
+                  "return_map": ("slip_regularisation_mm", "quadrature_degree")}[c.friction_law]
+        if c.friction_law == "return_map" and c.uzawa_iterations == 0:
+            unused = (*unused, "uzawa_tol_mm")
+        for key in unused:
+            if key in c.model_fields_set:
+                raise ValueError(f"contact.{key}: given, but contact.friction_law = {c.friction_law!r}"
+                                 f"{' without uzawa_iterations' if key == 'uzawa_tol_mm' and c.friction_law != 'regularised' else ''}"
+                                 " does not use it")
+        if self.material.is_rigid and c.friction_law == "return_map":
+            raise ValueError(f"contact.friction_law = 'return_map': the rigid-body path (material.name = "
+                             f"{self.material.name!r}) has only the regularised law; expected 'regularised'")
         if self.contact.friction_law == "return_map" and self.contact.friction_coefficient > 0 and m.degree != 1:
             raise ValueError(
                 f"contact.friction_law = 'return_map' needs mesh.degree = 1 (its state is exact at vertex "

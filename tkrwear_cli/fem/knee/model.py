@@ -91,6 +91,7 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
         self.x_load = cfg.gait.axial_offset_medial_fraction * W
 
         self.friction_states = self._friction_states(ft)
+        self.last_stick_residual_mm = float("nan")  #: the Uzawa loop's last remaining stick motion (mm)
         forms = build_forms(self, ft)  # binds friction_states
         self._fz_forms, self._tray_fz, self.tray_by_tag = forms.fz_forms, forms.tray_fz, forms.tray_by_tag
         #: ML of the femur: "free" (ISO 14243-3; third unknown, G3 = 0) or "fixed" at t_x = 0
@@ -223,19 +224,46 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
     def _targets(self, kin):
         return [kin.axial_force_n, 0.0, 0.0][:self.solver.m]
 
-    def solve(self, kin: Kinematics, ramp: float | None = None, step_len: float | None = None):
+    def solve(self, kin: Kinematics, ramp: float | None = None, step_len: float | None = None,
+              predict: bool = True):
+        """One (sub)step solve; ``predict=False`` starts from the current state (the Uzawa re-solves)
+        with the joint bordered Newton on all unknowns."""
         self.set_target(kin)
         self.qm.dt_s = self.frame_dt_s * (1.0 if step_len is None else step_len)
         if ramp is not None:
             self.c_ramp.value = ramp
-        self.last_predictor = self.predict(kin, step_len)
+        if predict:
+            self.last_predictor = self.predict(kin, step_len)
         s = self.cfg.solver
         F_scale = max(kin.axial_force_n, 100.0)
         tols = dict(tol_r=1e-6 * F_scale, tol_g=[1e-6 * F_scale, 2e-5 * F_scale, ML_TOL * F_scale][:self.solver.m],
                     max_it=s.max_newton_iterations, on_singular=self.recontact_step)
-        if not self.ml_free:
+        if not self.ml_free or not predict:
             return self.solver.solve(self._targets(kin), **tols)
         return self._solve_free_ml(kin, tols, F_scale)
+
+    def _uzawa(self, kin: Kinematics, ramp, step_len, res):
+        """Augmented-Lagrangian loop of the return map on a converged (sub)step (``contact.uzawa_iterations``).
+
+        Updates every contact tag's stick traction to the converged t_T and re-solves until the
+        stuck nodes' remaining motion max |Delta t| / k_t (mm) is below ``contact.uzawa_tol_mm``.
+        Returns (last result, Newton iterations of the re-solves); a failed re-solve is returned
+        for the caller's cut-back (``revert`` restores the committed traction).
+        """
+        c = self.cfg.contact
+        n_it = 0
+        for _ in range(c.uzawa_iterations):
+            change = max(st.augment() for st in self.friction_states.values()) / self.k_t
+            self.last_stick_residual_mm = change
+            if change <= c.uzawa_tol_mm:
+                for st in self.friction_states.values():
+                    st.undo_augment()  # the converged state solved with the previous multiplier
+                return res, n_it
+            res = self.solve(kin, ramp, step_len, predict=False)
+            n_it += res.iterations
+            if not res.converged:
+                return res, n_it
+        return res, n_it
 
     def advance(self, target: Kinematics, ramp: float | None = None, before_commit=None):
         """Solve from the committed state to ``target`` with cut-backs; commit sub-steps.
@@ -253,6 +281,9 @@ class KneeGaitModel(Predictors, FreeMLSearch, Measures):
             sub = start.lerp(target, goal)
             res = self.solve(sub, ramp, step_len=goal - done)
             n_it += res.iterations
+            if res.converged and self.friction_states and self.cfg.contact.uzawa_iterations:
+                res, n_more = self._uzawa(sub, ramp, goal - done, res)
+                n_it += n_more
             if res.converged:
                 if goal >= 1.0 - 1e-12 and before_commit is not None:
                     extra = before_commit()
