@@ -6,7 +6,7 @@ moved along +x (travel-controlled, Q measured, P force-controlled) to the travel
 compliance gives for Q/(mu P) = 0.3 and 0.6, then back to 0.2, -0.2 and -0.6 on the
 Mindlin-Deresiewicz unloading branch. P1 tetrahedra, vertex quadrature, friction law
 ``return_map`` with the Uzawa loop (contact.uzawa_iterations = 10, tolerance 1e-5 mm), at
-mu = 0.15 and 0.3 over the mesh levels ``SIZES_MM``; at the level ``MID`` also k_t doubled,
+mu = 0.15 and 0.3 over the mesh levels ``SIZES_MM`` (the finest at mu 0.3); at the level ``MID`` also k_t doubled,
 the plain return map (no Uzawa), both, and nu = 0.46. Each case is cached under
 runs/bench/mindlin_cases, so the levels can run in separate invocations (each < 15 min here).
 
@@ -34,9 +34,10 @@ from tkrwear_cli.materials.registry import make_material
 from tkrwear_cli.stages.mesh import run_mesh
 from tkrwear_cli.stages.runconfig import MESH_FILE
 
-SIZES_MM = [0.45, 0.3, 0.2]
-MID = 0.3  #: the level of the k_t, Uzawa and nu variants
+SIZES_MM = [0.45, 0.3, 0.22]
+MID = 0.45  #: the level of the k_t, Uzawa and nu variants (cheap: about 1 min each here)
 MUS = [0.15, 0.3]
+FINEST_MUS = [0.3]  #: the finest level at one mu only (about 12 min a case on this loaded machine)
 RATIOS, BACK = [0.3, 0.6], [0.2, -0.2, -0.6]
 NU = 0.3  #: P1 tetrahedra lock at nu 0.46 (measured: the variant row); Mindlin's coupling error is second order
 CASES = Path(RUNS) / "mindlin_cases"
@@ -69,7 +70,7 @@ degree = 1
 
 def variants(sizes):
     """(h, mu, kt_factor, uzawa, nu) of every case of the table."""
-    out = [(h, mu, 1.0, 10, NU) for h in sizes for mu in MUS]
+    out = [(h, mu, 1.0, 10, NU) for h in sizes for mu in (FINEST_MUS if h == SIZES_MM[-1] else MUS)]
     if MID in sizes:
         out += [(MID, 0.3, 2.0, 10, NU), (MID, 0.3, 1.0, 0, NU), (MID, 0.3, 2.0, 0, NU), (MID, 0.3, 1.0, 10, 0.46)]
     return out
