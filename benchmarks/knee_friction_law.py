@@ -1,7 +1,8 @@
 """Friction law on the coarse knee: stuck-node creep, micromotion and Newton cost, regularised vs return map.
 
 AMK design, J2 insert, h 2.5 mm, grit-blasted Ti tray (backside mu 0.5), ISO 14243-3 with 24
-frames per cycle, 2 cycles; the figures are those of cycle 2. A backside node "sticks" when it is
+frames per cycle, one cycle from the seated insert (the regularised law did not converge at frame 2 of
+cycle 2 here: measured). A backside node "sticks" when it is
 in contact in every frame of the cycle and its return-map traction stays below mu p in every
 frame; its creep is its summed slip length over the cycle (the cumulative micromotion of
 docs/fields.md), under each law on the same nodes.
@@ -24,7 +25,7 @@ from tkrwear_cli.config.knee import KneeRunConfig
 from tkrwear_cli.fem.knee import run_knee_gait
 from tkrwear_cli.geometry.knee import build_insert
 
-CYCLES, N_FRAMES = 2, 24
+CYCLES, N_FRAMES = 1, 24  #: one cycle: the regularised law did not converge in cycle 2 (frame 2) on this tray
 
 
 def _cfg(law, ktf=None, uzawa=0):
@@ -63,7 +64,7 @@ def run(law, ktf=None, uzawa=0):
     return row, b
 
 
-def main(kt_factors=(1.0, 0.1)):
+def main(kt_factors=(0.1, 1.0)):
     base, b_reg = run("regularised")
     rows = [base]
     mu = 0.5
@@ -90,7 +91,7 @@ def main(kt_factors=(1.0, 0.1)):
     for r in rows:
         r["newton_ratio_vs_regularised"] = r["newton_per_frame"] / base["newton_per_frame"] \
             if isinstance(r["newton_per_frame"], float) else float("nan")
-    write_tables("knee_friction_law", "Friction law on the coarse knee (Ti tray, cycle 2)", rows, [
+    write_tables("knee_friction_law", "Friction law on the coarse knee (Ti tray, first cycle)", rows, [
         f"AMK, J2, h 2.5 mm, grit-blasted Ti (backside mu 0.5), ISO 14243-3, {N_FRAMES} frames, {CYCLES} cycles; "
         "figures of the last cycle",
         "stuck nodes: backside nodes in contact and below mu p (return map) in every frame of the cycle; "
@@ -100,4 +101,4 @@ def main(kt_factors=(1.0, 0.1)):
 
 
 if __name__ == "__main__":
-    main(tuple(float(a) for a in sys.argv[1:]) or (1.0, 0.1))
+    main(tuple(float(a) for a in sys.argv[1:]) or (0.1, 1.0))

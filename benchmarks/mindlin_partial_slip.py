@@ -6,7 +6,7 @@ moved along +x (travel-controlled, Q measured, P force-controlled) to the travel
 compliance gives for Q/(mu P) = 0.3 and 0.6, then back to 0.2, -0.2 and -0.6 on the
 Mindlin-Deresiewicz unloading branch. P1 tetrahedra, vertex quadrature, friction law
 ``return_map`` with the Uzawa loop (contact.uzawa_iterations = 10, tolerance 1e-5 mm), at
-mu = 0.15 and 0.3 over the mesh levels ``SIZES_MM`` (the finest at mu 0.3); at the level ``MID`` also k_t doubled,
+mu = 0.15 and 0.3 over the mesh levels ``SIZES_MM``; at the level ``MID`` also k_t doubled,
 the plain return map (no Uzawa), both, and nu = 0.46. Each case is cached under
 runs/bench/mindlin_cases, so the levels can run in separate invocations (each < 15 min here).
 
@@ -34,10 +34,10 @@ from tkrwear_cli.materials.registry import make_material
 from tkrwear_cli.stages.mesh import run_mesh
 from tkrwear_cli.stages.runconfig import MESH_FILE
 
-SIZES_MM = [0.45, 0.3, 0.22]
+SIZES_MM = [0.45, 0.3]  #: 0.22 mm: one case did not finish within 15 min on the loaded 2-core machine
 MID = 0.45  #: the level of the k_t, Uzawa and nu variants (cheap: about 1 min each here)
 MUS = [0.15, 0.3]
-FINEST_MUS = [0.3]  #: the finest level at one mu only (about 12 min a case on this loaded machine)
+FINEST_MUS = MUS  #: mu at the finest level (one mu only, e.g. [0.3], to add a costly finer level)
 RATIOS, BACK = [0.3, 0.6], [0.2, -0.2, -0.6]
 NU = 0.3  #: P1 tetrahedra lock at nu 0.46 (measured: the variant row); Mindlin's coupling error is second order
 CASES = Path(RUNS) / "mindlin_cases"

@@ -63,3 +63,4 @@ def test_friction_state_goes_through_the_checkpoint(run):
         assert np.array_equal(st.t_old.x.array, before[tag])
     with pytest.raises(ValueError, match="friction state"):
         model.load_state({**d, "friction": {}})
+
