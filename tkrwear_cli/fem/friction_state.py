@@ -49,7 +49,10 @@ class FrictionState:
         self._expr = None
 
     def bind(self, tangential_traction_ufl) -> None:
-        """Compile the UFL t_T (MPa) of the forms that :meth:`commit` interpolates."""
+        """Compile the UFL t_T (MPa) of the forms that :meth:`commit` interpolates (once: one state
+        belongs to one contact law on one surface)."""
+        if self._expr is not None:
+            raise RuntimeError("FrictionState bound twice: two contact terms would share one committed traction")
         self._expr = fem.Expression(tangential_traction_ufl, self.V1.element.interpolation_points)
 
     def _evaluate(self) -> None:
