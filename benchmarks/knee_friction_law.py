@@ -2,10 +2,10 @@
 
 AMK design, J2 insert, h 2.5 mm, grit-blasted Ti tray (backside mu 0.5), ISO 14243-3 with 24
 frames per cycle, one cycle from the seated insert (the regularised law did not converge at frame 2 of
-cycle 2 here: measured). A backside node "sticks" when it is
-in contact in every frame of the cycle and its return-map traction stays below mu p in every
-frame; its creep is its summed slip length over the cycle (the cumulative micromotion of
-docs/fields.md), under each law on the same nodes.
+cycle 2 here: measured). A backside node "sticks" in a frame when it is in contact under both laws
+and its return-map traction is below mu p; its creep is its slip length (docs/fields.md) summed
+over the frames it sticks in, under each law on the same node-frames. ``kt_factor`` arguments:
+the return map's k_t / k_n (default 0.1 and 1.0; 1.0 did not converge at frame 22 here).
 
 Writes benchmarks/out/knee_friction_law.{csv,md}. Run:
     cd benchmarks && PYTHONPATH=.. ../.venv/bin/python knee_friction_law.py [kt_factor ...]
@@ -64,6 +64,24 @@ def run(law, ktf=None, uzawa=0):
     return row, b
 
 
+def _write(rows, base):
+    keys = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    out = [{k: r.get(k, float("nan")) for k in keys} for r in rows]
+    for r in out:
+        n = r["newton_per_frame"]
+        r["newton_ratio_vs_regularised"] = n / base["newton_per_frame"] if isinstance(n, float) else float("nan")
+    write_tables("knee_friction_law", "Friction law on the coarse knee (Ti tray, first cycle)", out, [
+        f"AMK, J2, h 2.5 mm, grit-blasted Ti (backside mu 0.5), ISO 14243-3, {N_FRAMES} frames, {CYCLES} cycle(s) "
+        "from the seated insert; figures of the last cycle",
+        "stuck: a backside node in a frame where it is in contact under both laws and below mu p under the "
+        "return map; stuck creep: its slip length summed over the frames it is stuck in, per cycle, mean over "
+        "the nodes stuck in some frame (and max), under the return map and the regularised law (same node-frames)",
+        "k_t = kt_factor x k_n; the plain return map moves a stuck node by |t|/k_t (elastic_stick_motion_max_um)",
+        "a row with an error did not converge (its message)", machine_note()])
+
+
 def main(kt_factors=(0.1, 1.0)):
     base, b_reg = run("regularised")
     rows = [base]
@@ -71,33 +89,20 @@ def main(kt_factors=(0.1, 1.0)):
     for ktf in kt_factors:
         row, b = run("return_map", ktf)
         rows.append(row)
-        if b is None:
-            continue
-        p, t = b["pressure_mpa"], np.linalg.norm(b["shear_traction_mpa"], axis=2)
-        on = (p > 0).all(axis=0)
-        stuck = on & (t < mu * p * (1 - 1e-6)).all(axis=0)
-        s_rm = np.linalg.norm(b["slip_mm"], axis=2).sum(axis=0)
-        s_reg = np.linalg.norm(b_reg["slip_mm"], axis=2).sum(axis=0)
-        row["stuck_nodes"] = int(stuck.sum())
-        row["contact_nodes"] = int(on.sum())
-        row["stuck_creep_mean_um"] = 1e3 * float(s_rm[stuck].mean()) if stuck.any() else float("nan")
-        row["stuck_creep_max_um"] = 1e3 * float(s_rm[stuck].max()) if stuck.any() else float("nan")
-        row["same_nodes_regularised_mean_um"] = 1e3 * float(s_reg[stuck].mean()) if stuck.any() else float("nan")
-        row["same_nodes_regularised_max_um"] = 1e3 * float(s_reg[stuck].max()) if stuck.any() else float("nan")
-        row["elastic_stick_motion_max_um"] = 1e3 * float(t[:, stuck].max() / (ktf * row["k_n"])) \
-            if stuck.any() else float("nan")
-    keys = sorted({k for r in rows for k in r}, key=lambda k: list(rows[-1]).index(k) if k in rows[-1] else 99)
-    rows = [{k: r.get(k, float("nan")) for k in keys} for r in rows]
-    for r in rows:
-        r["newton_ratio_vs_regularised"] = r["newton_per_frame"] / base["newton_per_frame"] \
-            if isinstance(r["newton_per_frame"], float) else float("nan")
-    write_tables("knee_friction_law", "Friction law on the coarse knee (Ti tray, first cycle)", rows, [
-        f"AMK, J2, h 2.5 mm, grit-blasted Ti (backside mu 0.5), ISO 14243-3, {N_FRAMES} frames, {CYCLES} cycles; "
-        "figures of the last cycle",
-        "stuck nodes: backside nodes in contact and below mu p (return map) in every frame of the cycle; "
-        "creep: their summed slip length over the cycle under each law",
-        "k_t = kt_factor x k_n (k_n = 30 E / h = 12612 N/mm^3); the plain return map moves a stuck node by |t|/k_t",
-        machine_note()])
+        if b is not None:
+            p, t = b["pressure_mpa"], np.linalg.norm(b["shear_traction_mpa"], axis=2)
+            stuck = (p > 0) & (b_reg["pressure_mpa"] > 0) & (t < mu * p * (1 - 1e-6))  # (frame, node)
+            s_rm = np.linalg.norm(b["slip_mm"], axis=2) * stuck
+            s_reg = np.linalg.norm(b_reg["slip_mm"], axis=2) * stuck
+            ever = stuck.any(axis=0)
+            nan = float("nan")
+            row.update({"stuck_node_frames": int(stuck.sum()), "nodes_stuck_in_some_frame": int(ever.sum()),
+                        "stuck_creep_mean_um": 1e3 * float(s_rm.sum(0)[ever].mean()) if ever.any() else nan,
+                        "stuck_creep_max_um": 1e3 * float(s_rm.sum(0).max()),
+                        "same_regularised_mean_um": 1e3 * float(s_reg.sum(0)[ever].mean()) if ever.any() else nan,
+                        "same_regularised_max_um": 1e3 * float(s_reg.sum(0).max()),
+                        "elastic_stick_motion_max_um": 1e3 * float((t * stuck).max() / (ktf * row["k_n"]))})
+        _write(rows, base)  # after every case: a later case that stalls keeps the earlier rows
 
 
 if __name__ == "__main__":
