@@ -5,7 +5,8 @@ frames per cycle, one cycle from the seated insert (the regularised law did not 
 cycle 2 here: measured). A backside node "sticks" in a frame when it is in contact under both laws
 and its return-map traction is below mu p; its creep is its slip length (docs/fields.md) summed
 over the frames it sticks in, under each law on the same node-frames. ``kt_factor`` arguments:
-the return map's k_t / k_n (default 0.1 and 1.0; 1.0 did not converge at frame 22 here).
+the return map's k_t / k_n, ``0.1:10`` with 10 Uzawa updates per (sub)step (default 0.1 and 1.0;
+1.0 did not converge at frame 22 here).
 
 Writes benchmarks/out/knee_friction_law.{csv,md}. Run:
     cd benchmarks && PYTHONPATH=.. ../.venv/bin/python knee_friction_law.py [kt_factor ...]
@@ -82,12 +83,14 @@ def _write(rows, base):
         "a row with an error did not converge (its message)", machine_note()])
 
 
-def main(kt_factors=(0.1, 1.0)):
+def main(kt_factors=("0.1", "1.0")):
     base, b_reg = run("regularised")
     rows = [base]
     mu = 0.5
-    for ktf in kt_factors:
-        row, b = run("return_map", ktf)
+    for arg in kt_factors:
+        ktf, _, uz = str(arg).partition(":")
+        ktf, uz = float(ktf), int(uz or 0)
+        row, b = run("return_map", ktf, uz)
         rows.append(row)
         if b is not None:
             p, t = b["pressure_mpa"], np.linalg.norm(b["shear_traction_mpa"], axis=2)
@@ -106,4 +109,4 @@ def main(kt_factors=(0.1, 1.0)):
 
 
 if __name__ == "__main__":
-    main(tuple(float(a) for a in sys.argv[1:]) or (0.1, 1.0))
+    main(tuple(sys.argv[1:]) or ("0.1", "1.0"))
