@@ -79,7 +79,8 @@ def _write(rows, base):
         "stuck: a backside node in a frame where it is in contact under both laws and below mu p under the "
         "return map; stuck creep: its slip length summed over the frames it is stuck in, per cycle, mean over "
         "the nodes stuck in some frame (and max), under the return map and the regularised law (same node-frames)",
-        "k_t = kt_factor x k_n; the plain return map moves a stuck node by |t|/k_t (elastic_stick_motion_max_um)",
+        "k_t = kt_factor x k_n; the plain return map moves a stuck node by |t|/k_t (elastic_stick_motion_max_um, "
+        "the plain law's bound; the Uzawa loop removes that motion, see stuck_creep)",
         "a row with an error did not converge (its message)", machine_note()])
 
 
