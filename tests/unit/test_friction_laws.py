@@ -117,7 +117,7 @@ def test_mindlin_formulas_reduce_to_their_limits():
 @pytest.mark.parametrize("contact, needle", [
     ({"friction_law": "regularised", "tangential_stiffness_factor": 2.0},
      "contact.tangential_stiffness_factor: given, but contact.friction_law = 'regularised' does not use it"),
-    ({"friction_law": "return_map", "slip_regularisation_mm": 1e-3},
+    ({"friction_law": "return_map", "slip_regularisation_mm": 2e-3},
      "contact.slip_regularisation_mm: given, but contact.friction_law = 'return_map' does not use it"),
     ({"friction_law": "return_map", "uzawa_tol_mm": 1e-4}, "uzawa_tol_mm: given"),
     ({"friction_law": "return_map", "friction_coefficient": 0.3}, "needs mesh.degree = 1"),
@@ -142,4 +142,7 @@ def test_knee_config_refuses_the_return_map_on_the_rigid_path_and_unused_setting
         amk_config(material={"name": "rigid_j2rb"}, contact={"friction_law": "return_map"})
     with pytest.raises(ValueError, match="slip_regularisation_mm: given"):
         amk_config(contact={"friction_law": "return_map", "slip_regularisation_mm": 1e-3})
-    assert KneeRunConfig  # the schema the design files are validated against
+    # a dump / validate round trip (the stages' config snapshots) keeps every default and passes
+    for law in ("regularised", "return_map"):
+        cfg = amk_config(contact={"friction_law": law})
+        assert KneeRunConfig.model_validate(cfg.model_dump()) == cfg

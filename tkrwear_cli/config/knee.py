@@ -141,7 +141,7 @@ class KneeRunConfig(KneeDesign):
         unused = {"regularised": ("tangential_stiffness_factor", "uzawa_iterations", "uzawa_tol_mm"),
                   "return_map": ("slip_regularisation_mm",) + (("uzawa_tol_mm",) if not c.uzawa_iterations else ())}
         for key in unused[c.friction_law]:
-            if key in c.model_fields_set:
+            if getattr(c, key) != type(c).model_fields[key].default:  # a dump / validate round trip keeps defaults
                 raise ValueError(f"contact.{key}: given, but contact.friction_law = {c.friction_law!r}"
                                  f"{' without uzawa_iterations' if c.friction_law == 'return_map' and key == 'uzawa_tol_mm' else ''}"
                                  " does not use it")

@@ -175,7 +175,7 @@ class RunConfig(Section):
         if c.friction_law == "return_map" and c.uzawa_iterations == 0:
             unused = (*unused, "uzawa_tol_mm")
         for key in unused:
-            if key in c.model_fields_set:
+            if getattr(c, key) != type(c).model_fields[key].default:  # a dump / validate round trip keeps defaults
                 raise ValueError(f"contact.{key}: given, but contact.friction_law = {c.friction_law!r}"
                                  f"{' without uzawa_iterations' if key == 'uzawa_tol_mm' and c.friction_law != 'regularised' else ''}"
                                  " does not use it")
