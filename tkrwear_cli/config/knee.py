@@ -77,7 +77,20 @@ class KneeContactSection(Section):
     tray_finish: Literal["cocr_polished", "ti_grit_blasted"] = "cocr_polished"
     penalty_stiffness_factor: float = Field(30.0, gt=0, le=1e4, description="penalty stiffness k_n = factor * E / "
                                             "size_contact_mm (N/mm^3)")
-    slip_regularisation_mm: float = Field(1e-4, gt=0, le=0.1)
+    slip_regularisation_mm: float = Field(1e-4, gt=0, le=0.1, description="regularised law: slip at which the "
+                                          "friction reaches 71 % of mu p")
+    friction_law: Literal["regularised", "return_map"] = Field(
+        "regularised", description="regularised: Coulomb smoothed over slip_regularisation_mm (stuck nodes creep); "
+        "return_map: tangential penalty with radial return, committed traction as state (exact stick), "
+        "contact/friction.py")
+    tangential_stiffness_factor: float = Field(
+        1.0, gt=0, le=1e3, description="return_map: tangential penalty k_t = factor * k_n (N/mm^3); a stuck "
+        "node moves |t_T| / k_t elastically")
+    uzawa_iterations: int = Field(
+        0, ge=0, le=50, description="return_map: augmented-Lagrangian (Uzawa) updates of the stick traction per "
+        "(sub)step, removing the elastic stick motion |t_T| / k_t; 0: plain return map")
+    uzawa_tol_mm: float = Field(1e-5, gt=0, le=1e-2, description="return_map with uzawa_iterations > 0: stop when "
+                                "the multiplier change / k_t (the stuck nodes' remaining motion) is below this")
 
     @property
     def backside_friction(self) -> float:
@@ -118,6 +131,21 @@ class KneeRunConfig(KneeDesign):
         default_factory=dict,
         description="test conditions of the measured data: name -> config overrides (section.key=value), "
                     "e.g. double_ie = ['gait.ie_rotation_scale=2']; 'default' is the config itself")
+
+    @model_validator(mode="after")
+    def _friction_law_settings(self):
+        c = self.contact
+        if c.friction_law == "return_map" and self.material.name.startswith("rigid_"):
+            raise ValueError(f"contact.friction_law = 'return_map': the rigid-body fast path (material.name = "
+                             f"{self.material.name!r}) has only the regularised law; expected 'regularised'")
+        unused = {"regularised": ("tangential_stiffness_factor", "uzawa_iterations", "uzawa_tol_mm"),
+                  "return_map": ("slip_regularisation_mm",) + (("uzawa_tol_mm",) if not c.uzawa_iterations else ())}
+        for key in unused[c.friction_law]:
+            if getattr(c, key) != type(c).model_fields[key].default:  # a dump / validate round trip keeps defaults
+                raise ValueError(f"contact.{key}: given, but contact.friction_law = {c.friction_law!r}"
+                                 f"{' without uzawa_iterations' if c.friction_law == 'return_map' and key == 'uzawa_tol_mm' else ''}"
+                                 " does not use it")
+        return self
 
     @model_validator(mode="after")
     def _conditions_valid(self):

@@ -15,6 +15,7 @@ from mpi4py import MPI
 
 from tkrwear_cli.config.knee import KneeRunConfig
 from tkrwear_cli.fem.bordered import BorderedNewton
+from tkrwear_cli.fem.friction_state import FrictionState
 from tkrwear_cli.fem.knee.force_search import ForceControlSearch
 from tkrwear_cli.fem.knee.forms import build_forms
 from tkrwear_cli.fem.knee.kinematics import Kinematics, PosedCondyle
@@ -76,6 +77,10 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         eps = cfg.contact.slip_regularisation_mm
         mu_a, mu_b = cfg.contact.friction_coefficient, cfg.contact.backside_friction
         self.mu_a, self.mu_b, self.eps = mu_a, mu_b, eps
+        #: the friction law (contact.friction_law), its tangential stiffness (N/mm^3) and, for the
+        #: stateful return map, the committed traction of each contact tag (fem/friction_state.py)
+        self.friction_law = cfg.contact.friction_law
+        self.k_t = cfg.contact.tangential_stiffness_factor * self.k_n
         C = lambda v: fem.Constant(msh, float(v))  # noqa: E731
         # pose constants: now (psi, phi, ty) and at the last converged state
         self.c_psi, self.c_phi, self.c_ty = C(0), C(0), C(0)
@@ -103,7 +108,9 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         #: search's held evaluations into the moment balance: a frame of tests/unit/test_knee_gait.py then failed.)
         self.z_load = float(cfg.dish_bottom_z_mm)
 
-        forms = build_forms(self, ft)
+        self.friction_states = self._friction_states(ft)
+        self.last_stick_residual_mm = float("nan")  #: the Uzawa loop's last remaining stick motion (mm)
+        forms = build_forms(self, ft)  # binds friction_states
         self._fz_forms, self._tray_fz, self.tray_by_tag = forms.fz_forms, forms.tray_fz, forms.tray_by_tag
         self._tray_loads = forms.tray_loads
         #: ML of the femur: "free" (ISO 14243-3; third unknown, G3 = 0) or "fixed" at t_x = 0
@@ -173,6 +180,20 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         the tray + insert at the current state (``contact.knee_force.TrayLoads``; read before commit)."""
         return tuple(self.comm.allreduce(fem.assemble_scalar(f), MPI.SUM) for f in self._tray_loads)
 
+    def _friction_states(self, ft) -> dict:
+        """A ``FrictionState`` per contact tag with facets and friction, for a stateful law; else {}."""
+        from tkrwear_cli.contact.friction import make_contact_law
+
+        if not make_contact_law(self.friction_law, k_n=self.k_n, mu=0.0, eps_slip_mm=self.eps, k_t=self.k_t).has_state:
+            return {}
+        tags = [(int(c.acts_on), self.mu_a) for c in self.condyles]
+        tags += [(int(p.acts_on), self.mu_b) for p in self.tray_pieces]
+        out = {}
+        for tag, mu in tags:
+            if mu > 0 and self.comm.allreduce(len(ft.find(tag)), MPI.SUM) > 0 and tag not in out:
+                out[tag] = FrictionState(self.V1, ft, [tag], name=f"friction_traction_{tag}_mpa")
+        return out
+
     # ------------------------------------------------------------------ state
     def pose(self, kin: Kinematics, j: int, par=None):
         """(psi, phi, ty, depth_j, tx) of condyle j at ``kin`` with ``par`` (default: committed); under force
@@ -213,6 +234,8 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
             self.u_prev.x.array[:] = self.u_old.x.array
             self.par_prev = list(self.par)
             self._step_len = float(step_len)
+        for st in self.friction_states.values():  # before u_old moves: t_T of the increment since the last commit
+            st.commit()
         self.u_old.x.array[:] = self.u.x.array
         self.qm.commit()
         self.par = [float(c.value) for c in self.c_par]
@@ -226,7 +249,8 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         return {"u": self.u_old.x.array.copy(), "u_prev": self.u_prev.x.array.copy(), "kin": self.kin,
                 "par": list(self.par), "par_prev": self.par_prev, "step_len": self._step_len,
                 "ramp": float(self.c_ramp.value), "material_state": self.qm.state.copy(),
-                "n_dofs_local": int(self.u.x.array.size)}
+                "n_dofs_local": int(self.u.x.array.size),
+                "friction": {tag: st.array for tag, st in self.friction_states.items()}}
 
     def load_state(self, d: dict) -> None:
         """Make ``d`` (from ``state_dict``) the committed state."""
@@ -243,11 +267,19 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         self.qm.state = d["material_state"].copy()
         self.qm.revert()
         self.commit(d["kin"])
+        fr = d.get("friction", {})
+        if set(fr) != set(self.friction_states):
+            raise ValueError(f"checkpoint: its friction state (tags {sorted(fr)}) does not match this model's "
+                             f"contact.friction_law = {self.friction_law!r} (tags {sorted(self.friction_states)})")
+        for tag, st in self.friction_states.items():  # the committed traction, not the one commit evaluated
+            st.load(fr[tag])
         self.par_prev, self._step_len = d["par_prev"], d["step_len"]
 
     def revert(self):
         self.u.x.array[:] = self.u_old.x.array
         self.qm.revert()
+        for st in self.friction_states.values():
+            st.revert()
         for c, d in zip(self.c_par, self.par):
             c.value = d
 
@@ -265,16 +297,22 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         t = [1e-6 * F_scale, 2e-5 * F_scale, ML_TOL * F_scale, ML_TOL * F_scale, 2e-5 * F_scale]
         return [t[i] for i in self.idx]
 
-    def solve(self, kin: Kinematics, ramp: float | None = None, step_len: float | None = None):
+    def solve(self, kin: Kinematics, ramp: float | None = None, step_len: float | None = None,
+              predict: bool = True):
+        """One (sub)step solve; ``predict=False`` starts from the current state (the Uzawa re-solves)
+        with the joint bordered Newton on all unknowns."""
         self.set_target(kin)
         self.qm.dt_s = self.frame_dt_s * (1.0 if step_len is None else step_len)
         if ramp is not None:
             self.c_ramp.value = ramp
-        self.last_predictor = self.predict(kin, step_len)
+        if predict:
+            self.last_predictor = self.predict(kin, step_len)
         s = self.cfg.solver
         F_scale = max(kin.axial_force_n, 100.0)
         tols = dict(tol_r=1e-6 * F_scale, tol_g=self.equation_tolerances(F_scale),
                     max_it=s.max_newton_iterations, on_singular=self.recontact_step)
+        if not predict:  # the Uzawa re-solves: the joint bordered Newton from the converged state
+            return self.solver.solve(self._targets(kin), **tols)
         if self.force_control:
             return self._solve_force(kin, tols, F_scale)
         return self._solve_held(kin, tols, F_scale)
@@ -285,6 +323,29 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         if not self.ml_free:
             return self.solver.solve(self._targets(kin), **tols, held=held)
         return self._solve_free_ml(kin, tols, F_scale, extra_held=held)
+
+    def _uzawa(self, kin: Kinematics, ramp, step_len, res):
+        """Augmented-Lagrangian loop of the return map on a converged (sub)step (``contact.uzawa_iterations``).
+
+        Updates every contact tag's stick traction to the converged t_T and re-solves until the
+        stuck nodes' remaining motion max |Delta t| / k_t (mm) is below ``contact.uzawa_tol_mm``.
+        Returns (last result, Newton iterations of the re-solves); a failed re-solve is returned
+        for the caller's cut-back (``revert`` restores the committed traction).
+        """
+        c = self.cfg.contact
+        n_it = 0
+        for _ in range(c.uzawa_iterations):
+            change = max(st.augment() for st in self.friction_states.values()) / self.k_t
+            self.last_stick_residual_mm = change
+            if change <= c.uzawa_tol_mm:
+                for st in self.friction_states.values():
+                    st.undo_augment()  # the converged state solved with the previous multiplier
+                return res, n_it
+            res = self.solve(kin, ramp, step_len, predict=False)
+            n_it += res.iterations
+            if not res.converged:
+                return res, n_it
+        return res, n_it
 
     def advance(self, target: Kinematics, ramp: float | None = None, before_commit=None):
         """Solve from the committed state to ``target`` with cut-backs; commit sub-steps.
@@ -302,6 +363,9 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
             sub = start.lerp(target, goal)
             res = self.solve(sub, ramp, step_len=goal - done)
             n_it += res.iterations
+            if res.converged and self.friction_states and self.cfg.contact.uzawa_iterations:
+                res, n_more = self._uzawa(sub, ramp, goal - done, res)
+                n_it += n_more
             if res.converged:
                 if goal >= 1.0 - 1e-12 and before_commit is not None:
                     extra = before_commit()
