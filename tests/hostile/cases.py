@@ -184,8 +184,9 @@ CASES = [
     ("knee_unknown_section", lambda c: mesh(c, c.knee_cfg("[simulate]\nx = 1")), ["unknown key 'simulate'"]),
     ("knee_unknown_top_key", lambda c: mesh(c, c.file("knee.toml", "foo = 1\n" + DESIGN.read_text())),
      ["unknown key 'foo'"]),
-    ("knee_force_controlled_waveform_deformable", lambda c: knee_mesh(c, 'gait.waveform="iso14243_1"', 'material.name="j2"'),
-     ["gait.waveform", "deformable"]),
+    ("knee_force_controlled_ie_scale_deformable",
+     lambda c: knee_mesh(c, 'gait.waveform="iso14243_1"', 'material.name="j2"', "gait.ie_rotation_scale=2"),
+     ["gait.ie_rotation_scale", "force controlled"]),
     ("knee_bool_for_float", lambda c: knee_mesh(c, "insert.dish_depth_mm=false"), ["dish_depth_mm", "boolean"]),
     # ---- --set ----------------------------------------------------------------------------------------------
     ("set_no_equals", lambda c: mesh(c, c.block(), "mesh.size_contact_mm"), ["--set", "section.key=value"]),
