@@ -5,9 +5,9 @@ The AMK dovetail insert (configs/designs/amk_dovetail.toml, mesh level low), rig
 them), ``N_FRAMES`` frames per cycle. Per protocol, through the CLI: ``tkrwear mesh`` and ``simulate``; the
 3 Mc articular wear on the unworn geometry (no geometry update, no creep) from simulate's fields with the
 default laws: energy_mo with the seed's printed R_w and M (not identified on data) and Archard at the
-default wear.k_start_mm3_per_nm = 2e-7 mm^3/(N m). (``tkrwear predict`` with geometry updates runs under
-force control, tests/scenario/test_knee_force.py, but stopped on the insert worn to 2.0 Mc on these run
-directories: a frame's AP / IE equilibrium was not found, docs/knee_rigid.md.) Reported: kinematics
+default wear.k_start_mm3_per_nm = 2e-7 mm^3/(N m); with ``--worn`` also ``tkrwear predict`` to 3 Mc in 0.5 Mc
+geometry updates with creep (energy_mo, the same defaults) for the first two cases, per interval and in
+total, and its ratio (the fast path's worn-insert AP / IE solve: docs/knee_rigid.md). Reported: kinematics
 ranges, peak contact pressure, the frictional-work-weighted cross-shear (seed eq. 3), the largest sliding
 distance per cycle, the 3 Mc wear, the displacement/force ratio, and the AP / IE loads of the contact on
 the tray. The published figure beside it (Dreyer et al. 2023, medRxiv
@@ -29,7 +29,7 @@ largest equilibrium residuals and the simulate wall time; with ``--predict`` als
 1 Mc in two 0.5 Mc updates (the worn insert warm-started, AP / IE unknowns included) and its wear per surface.
 Writes benchmarks/out/force_vs_displacement_deformable.{csv,md}.
 
-Usage: ``python force_vs_displacement.py [N_FRAMES]`` (default 24 frames), or
+Usage: ``python force_vs_displacement.py [N_FRAMES] [--worn]`` (default 24 frames), or
 ``python force_vs_displacement.py --deformable [N_FRAMES] [--predict]``.
 """
 
@@ -126,9 +126,35 @@ def kinematics_plot(results: dict, path,
     plt.close(fig)
 
 
-def main(n_frames: int) -> None:
+WORN_CASES = ("ISO 14243-3 (displacement)", "ISO 14243-1 (force), restraint iso14243_1_2009")
+WORN_SETS = ("wear.update_mc=0.5", "wear.total_mc=3.0")
+
+
+def worn_figures(res: dict) -> dict:
+    """``tkrwear predict`` to 3 Mc in 0.5 Mc geometry updates (creep on) on the case's run: volumes per interval."""
+    t0 = time.perf_counter()
+    args = ["predict", "--run", res["run"]]
+    for s in WORN_SETS:
+        args += ["--set", s]
+    tkrwear(*args)
+    p = summary(res["run"], "predict")
+    out = {f"wear_{iv['interval_start_mc']:g}_{iv['interval_end_mc']:g}mc_energy_mo_worn_mm3": iv["predicted_mm3"]
+           for iv in p["intervals"] if iv["surface"] == "articular"}
+    out["wear_3mc_energy_mo_worn_mm3"] = p["totals"]["articular"]["default"]["total_mm3"]
+    out["predict_worn_s"] = time.perf_counter() - t0
+    return out
+
+
+def main(n_frames: int, worn: bool = False) -> None:
     results = {name: run_case(name, wf, rs, n_frames) for name, (wf, rs) in CASES.items()}
     figs = {name: figures(r) for name, r in results.items()}
+    if worn:
+        for name in CASES:
+            extra = worn_figures(results[name]) if name in WORN_CASES else {}
+            figs[name].update(extra)
+        keys = [k for k in figs[WORN_CASES[0]] if k not in figs[list(CASES)[-1]]]
+        for name in CASES:
+            figs[name].update({k: "" for k in keys if k not in figs[name]})
     base = figs["ISO 14243-3 (displacement)"]
     rows = []
     for key in next(iter(figs.values())):
@@ -138,7 +164,9 @@ def main(n_frames: int) -> None:
         rows.append(row)
     for name, f in figs.items():
         if "14243-1" in name:
-            for law in ("wear_3mc_energy_mo_unworn_mm3", "wear_3mc_archard_unworn_mm3"):
+            for law in ("wear_3mc_energy_mo_unworn_mm3", "wear_3mc_archard_unworn_mm3", "wear_3mc_energy_mo_worn_mm3"):
+                if f.get(law, "") == "":
+                    continue
                 rows.append({"quantity": f"ratio displacement / force, {law}", **{n: "" for n in figs},
                              name: base[law] / f[law] if f[law] else float("nan")})
     pub = PUBLISHED["displacement_mm3_per_mc"] / PUBLISHED["force_mm3_per_mc"]
@@ -154,7 +182,8 @@ def main(n_frames: int) -> None:
         "axial load under both protocols",
         "wear: 3 Mc on the unworn geometry (no geometry update, no creep): energy_mo with the seed's printed R_w and M "
         "(default, not identified), Archard with k = 2e-7 mm^3/(N m) (the default wear.k_start_mm3_per_nm); a level "
-        "factor cancels in the ratios",
+        "factor cancels in the ratios" + ("; *_worn_mm3: tkrwear predict to 3 Mc in 0.5 Mc geometry updates, creep on, "
+                                          "energy_mo defaults" if worn else ""),
         "cross_shear: frictional-work-weighted mean of seed eq. 3; max_sliding_mm_per_cycle: largest node sliding "
         "distance over one cycle; tray loads: contact on the tray incl. friction",
         "published: Dreyer et al. 2023 (medRxiv 10.1101/2023.05.09.23289712), 4.4 mm^3/Mc in-vivo displacement "
@@ -252,4 +281,5 @@ if __name__ == "__main__":
         nums = [a for a in sys.argv[1:] if a.isdigit()]
         main_deformable(int(nums[0]) if nums else 12, "--predict" in sys.argv)
     else:
-        main(int(sys.argv[1]) if len(sys.argv) > 1 else 24)
+        nums = [a for a in sys.argv[1:] if a.isdigit()]
+        main(int(nums[0]) if nums else 24, "--worn" in sys.argv)
