@@ -177,7 +177,9 @@ def _control_meta(cfg, rows: list[dict]) -> dict:
             "force_control_note": "AP displacement and IE rotation of the femur found per frame as unknowns of the "
                                   "bordered Newton: applied AP force and IE torque + soft-tissue restraint + articular "
                                   "contact (friction included) = 0 on the tray (docs/knee_gait.md); the restraint values "
-                                  "are assumptions (docs/loading.md)"}
+                                  "are assumptions (docs/loading.md); experimental on the deformable gait: the swing frames "
+                                  "are slow or do not converge and coarse frame steps can land on a far branch "
+                                  "(docs/knee_gait.md)"}
 
 
 def write_gait_state(folder: Path, chain: dict, ranks: int = 1) -> Path | None:

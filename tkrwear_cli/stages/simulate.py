@@ -206,6 +206,10 @@ def _knee_stage_rank0(run_dir, man, cfg, overrides, progress, ck, ranks: int) ->
     with building(run_dir, "simulate") as tmp:
         t0 = time.perf_counter()
         progress(f"simulate: knee '{cfg.name}', {cfg.material.name}, {cfg.gait.n_frames} frames of {cfg.gait.waveform}")
+        if not cfg.material.is_rigid and cfg.gait.waveform == "iso14243_1":
+            progress("simulate: note: force control on the deformable gait is experimental (swing frames slow or not "
+                     "converging, a far branch possible at coarse frame steps: docs/knee_gait.md); the rigid-body fast "
+                     "path is the verified one")
         chain = {}
         try:
             fields, frames, meta = knee_fields(cfg, run_dir / "mesh" / MESH_FILE, progress=progress, checkpoint=ck,
