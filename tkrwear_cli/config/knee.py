@@ -13,7 +13,7 @@ from pydantic import Field, model_validator
 
 from tkrwear_cli.config.design import KneeDesign
 from tkrwear_cli.config.base import Section
-from tkrwear_cli.config.schema import SolverSection
+from tkrwear_cli.config.schema import FrictionLawFields, SolverSection
 from tkrwear_cli.loading.iso14243 import DEFAULT_RESTRAINT_NAME, RESTRAINTS
 
 #: sections of a knee config that define the mesh
@@ -69,7 +69,7 @@ class GaitSection(Section):
         return self
 
 
-class KneeContactSection(Section):
+class KneeContactSection(FrictionLawFields):
     RENAMED = {"articular_friction": "friction_coefficient", "penalty_factor": "penalty_stiffness_factor"}
     friction_coefficient: float = Field(0.04, ge=0, le=1, description="Coulomb coefficient of the articular "
                                         "contact, CoCr femur on PE (the backside's follows contact.tray_finish)")
@@ -79,19 +79,6 @@ class KneeContactSection(Section):
                                             "size_contact_mm (N/mm^3)")
     slip_regularisation_mm: float = Field(1e-4, gt=0, le=0.1, description="regularised law: slip at which the "
                                           "friction reaches 71 % of mu p")
-    friction_law: Literal["regularised", "return_map"] = Field(
-        "regularised", description="regularised: Coulomb smoothed over slip_regularisation_mm (stuck nodes creep); "
-        "return_map: tangential penalty with radial return, committed traction as state (exact stick), "
-        "contact/friction.py")
-    tangential_stiffness_factor: float = Field(
-        1.0, gt=0, le=1e3, description="return_map: tangential penalty k_t = factor * k_n (N/mm^3); a stuck "
-        "node moves |t_T| / k_t elastically")
-    uzawa_iterations: int = Field(
-        0, ge=0, le=50, description="return_map: augmented-Lagrangian (Uzawa) updates of the stick traction per "
-        "(sub)step, removing the elastic stick motion |t_T| / k_t; 0: plain return map")
-    uzawa_tol_mm: float = Field(1e-5, gt=0, le=1e-2, description="return_map with uzawa_iterations > 0: stop when "
-                                "the multiplier change / k_t (the stuck nodes' remaining motion) is below this")
-
     @property
     def backside_friction(self) -> float:
         return TRAY_FRICTION[self.tray_finish]
@@ -134,17 +121,7 @@ class KneeRunConfig(KneeDesign):
 
     @model_validator(mode="after")
     def _friction_law_settings(self):
-        c = self.contact
-        if c.friction_law == "return_map" and self.material.name.startswith("rigid_"):
-            raise ValueError(f"contact.friction_law = 'return_map': the rigid-body fast path (material.name = "
-                             f"{self.material.name!r}) has only the regularised law; expected 'regularised'")
-        unused = {"regularised": ("tangential_stiffness_factor", "uzawa_iterations", "uzawa_tol_mm"),
-                  "return_map": ("slip_regularisation_mm",) + (("uzawa_tol_mm",) if not c.uzawa_iterations else ())}
-        for key in unused[c.friction_law]:
-            if getattr(c, key) != type(c).model_fields[key].default:  # a dump / validate round trip keeps defaults
-                raise ValueError(f"contact.{key}: given, but contact.friction_law = {c.friction_law!r}"
-                                 f"{' without uzawa_iterations' if c.friction_law == 'return_map' and key == 'uzawa_tol_mm' else ''}"
-                                 " does not use it")
+        self.contact.check_law_keys(self.material.name if self.material.is_rigid else None)
         return self
 
     @model_validator(mode="after")

@@ -7,7 +7,7 @@ style), so a value outside them is refused before any meshing or solving starts.
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import ClassVar, Literal
 
 from pydantic import Field, model_validator
 
@@ -92,7 +92,48 @@ class MaterialSection(Section):
         return self.name.startswith("rigid_")
 
 
-class ContactSection(Section):
+class FrictionLawFields(Section):
+    """The friction-law settings of a contact section (the benchmark's and the knee's; contact/friction.py).
+
+    ``check_law_keys`` refuses a key the chosen law does not read, given with a value other than
+    its default (a dump / validate round trip keeps the defaults).
+    """
+
+    #: keys each law ignores, beyond ``uzawa_tol_mm`` without Uzawa updates (the section's own keys)
+    LAW_IGNORES: ClassVar[dict] = {"regularised": ("tangential_stiffness_factor", "uzawa_iterations", "uzawa_tol_mm"),
+                                   "return_map": ("slip_regularisation_mm",)}
+    friction_law: Literal["regularised", "return_map"] = Field(
+        "regularised", description="regularised: Coulomb smoothed over slip_regularisation_mm (stuck nodes creep); "
+        "return_map: tangential penalty with radial return and the committed traction as state (exact stick; "
+        "P1 only), contact/friction.py")
+    tangential_stiffness_factor: float = Field(
+        1.0, gt=0, le=1e3, description="return_map: tangential penalty k_t = factor * k_n (N/mm^3); a stuck "
+        "node moves |t_T| / k_t elastically")
+    uzawa_iterations: int = Field(
+        0, ge=0, le=50, description="return_map: augmented-Lagrangian (Uzawa) updates of the stick traction per "
+        "(sub)step, removing the elastic stick motion |t_T| / k_t; 0: plain return map")
+    uzawa_tol_mm: float = Field(1e-5, gt=0, le=1e-2, description="return_map with uzawa_iterations > 0: stop when "
+                                "the multiplier change / k_t (the stuck nodes' remaining motion) is below this")
+
+    def check_law_keys(self, rigid_material: str | None = None) -> None:
+        """Raise ``ValueError`` naming a key given with a non-default value that ``friction_law`` ignores, or
+        the return map with ``rigid_material`` (the name of a rigid-body material: only the regularised law)."""
+        if rigid_material is not None and self.friction_law == "return_map":
+            raise ValueError(f"contact.friction_law = 'return_map': the rigid-body fast path (material.name = "
+                             f"{rigid_material!r}) has only the regularised law; expected 'regularised'")
+        unused = self.LAW_IGNORES[self.friction_law]
+        if self.friction_law == "return_map" and self.uzawa_iterations == 0:
+            unused = (*unused, "uzawa_tol_mm")
+        for key in unused:
+            if getattr(self, key) != type(self).model_fields[key].default:
+                why = " without uzawa_iterations" if key == "uzawa_tol_mm" and self.friction_law != "regularised" else ""
+                raise ValueError(f"contact.{key}: given, but contact.friction_law = {self.friction_law!r}{why} "
+                                 "does not use it")
+
+
+class ContactSection(FrictionLawFields):
+    LAW_IGNORES: ClassVar[dict] = {**FrictionLawFields.LAW_IGNORES,
+                                   "return_map": ("slip_regularisation_mm", "quadrature_degree")}
     method: Literal["penalty"] = "penalty"
     RENAMED = {"penalty_factor": "penalty_stiffness_factor"}
     penalty_stiffness_factor: float = Field(30.0, gt=0, le=1e4, description="penalty stiffness k_n = factor * E / "
@@ -103,19 +144,6 @@ class ContactSection(Section):
     )
     quadrature_degree: int = Field(4, ge=1, le=10, description="Gauss degree of the contact integrals (regularised "
                                    "law); the return map integrates at the vertices")
-    friction_law: Literal["regularised", "return_map"] = Field(
-        "regularised", description="regularised: Coulomb smoothed over slip_regularisation_mm (stuck nodes creep); "
-        "return_map: tangential penalty with radial return and the committed traction as state (exact stick; "
-        "needs mesh.degree = 1), contact/friction.py")
-    tangential_stiffness_factor: float = Field(
-        1.0, gt=0, le=1e3, description="return_map: tangential penalty k_t = factor * k_n (N/mm^3); a stuck "
-        "node moves |t_T| / k_t elastically")
-    uzawa_iterations: int = Field(
-        0, ge=0, le=50, description="return_map: augmented-Lagrangian (Uzawa) updates of the stick traction per "
-        "step, removing the elastic stick motion |t_T| / k_t; 0: plain return map")
-    uzawa_tol_mm: float = Field(1e-5, gt=0, le=1e-2, description="return_map with uzawa_iterations > 0: stop when "
-                                "the multiplier change / k_t (the stuck nodes' remaining motion) is below this")
-
 
 class MeshSection(Section):
     size_contact_mm: float = Field(0.5, gt=0, le=100, description="element size under the contact")
@@ -185,18 +213,7 @@ class RunConfig(Section):
         if m.size_far_mm < m.size_contact_mm:
             raise ValueError("mesh.size_far_mm must be >= mesh.size_contact_mm")
         c = self.contact
-        unused = {"regularised": ("tangential_stiffness_factor", "uzawa_iterations", "uzawa_tol_mm"),
-                  "return_map": ("slip_regularisation_mm", "quadrature_degree")}[c.friction_law]
-        if c.friction_law == "return_map" and c.uzawa_iterations == 0:
-            unused = (*unused, "uzawa_tol_mm")
-        for key in unused:
-            if getattr(c, key) != type(c).model_fields[key].default:  # a dump / validate round trip keeps defaults
-                raise ValueError(f"contact.{key}: given, but contact.friction_law = {c.friction_law!r}"
-                                 f"{' without uzawa_iterations' if key == 'uzawa_tol_mm' and c.friction_law != 'regularised' else ''}"
-                                 " does not use it")
-        if self.material.is_rigid and c.friction_law == "return_map":
-            raise ValueError(f"contact.friction_law = 'return_map': the rigid-body path (material.name = "
-                             f"{self.material.name!r}) has only the regularised law; expected 'regularised'")
+        c.check_law_keys(self.material.name if self.material.is_rigid else None)
         if self.contact.friction_law == "return_map" and self.contact.friction_coefficient > 0 and m.degree != 1:
             raise ValueError(
                 f"contact.friction_law = 'return_map' needs mesh.degree = 1 (its state is exact at vertex "
