@@ -78,3 +78,13 @@ def machine_note() -> str:
 
 def load_toml(path: Path) -> dict:
     return tomllib.loads(Path(path).read_text())
+
+
+def option(argv: list, name: str, default: str) -> str:
+    """The value after ``name`` in ``argv`` (both removed from it), or ``default``."""
+    if name in argv:
+        i = argv.index(name)
+        val = argv[i + 1]
+        del argv[i:i + 2]
+        return val
+    return default

@@ -29,7 +29,7 @@ import subprocess
 import sys
 import time
 
-from _common import BIN, ROOT, RUNS, machine_note, summary, tkrwear, write_tables
+from _common import BIN, ROOT, RUNS, machine_note, option, summary, tkrwear, write_tables
 
 CYCLES = 2
 FRAMES = 50
@@ -142,20 +142,11 @@ def main(levels, ranks_list, configs):
     write_tables("knee_gait_speed", "Knee gait speed", rows, comments)
 
 
-def _opt(argv, name, default):
-    if name in argv:
-        i = argv.index(name)
-        val = argv[i + 1]
-        del argv[i:i + 2]
-        return val
-    return default
-
-
 if __name__ == "__main__":
     args = sys.argv[1:]
     if args and args[0] == "--worker":
         worker(*args[1:4])
     else:
-        ranks = [int(x) for x in _opt(args, "--ranks", "1,2").split(",")]
-        configs = _opt(args, "--configs", ",".join(CONFIGS)).split(",")
+        ranks = [int(x) for x in option(args, "--ranks", "1,2").split(",")]
+        configs = option(args, "--configs", ",".join(CONFIGS)).split(",")
         main(args or ["medium", "low"], ranks, configs)

@@ -22,7 +22,7 @@ import shutil
 import sys
 import time
 
-from _common import ROOT, RUNS, machine_note, summary, tkrwear, write_tables
+from _common import ROOT, RUNS, machine_note, option, summary, tkrwear, write_tables
 
 #: solver configurations (``--set`` items for simulate and predict); the first is the shipped default
 CONFIGS = {"lu": [], "frozen_lu_gmres": ['solver.linear="frozen_lu_gmres"']}
@@ -70,16 +70,7 @@ def main(levels, configs):
     write_tables("knee_predict_speed", "Knee predict speed", rows, comments)
 
 
-def _opt(argv, name, default):
-    if name in argv:
-        i = argv.index(name)
-        val = argv[i + 1]
-        del argv[i:i + 2]
-        return val
-    return default
-
-
 if __name__ == "__main__":
     args = sys.argv[1:]
-    configs = _opt(args, "--configs", ",".join(CONFIGS)).split(",")
+    configs = option(args, "--configs", ",".join(CONFIGS)).split(",")
     main(args or ["low"], configs)
