@@ -52,20 +52,30 @@ CASES = {
 }
 
 
-def run_case(name: str, waveform: str, restraint: str | None, n_frames: int) -> dict:
-    run = RUNS / ("fvd_" + "".join(c if c.isalnum() else "_" for c in name)[:48])
+FAST_SETS = ('mesh.level="low"', 'material.name="rigid_j2rb"')
+FE_SETS = ("mesh.size_contact_mm=2.5", "gait.max_preconditioning_cycles=2", "wear.update_mc=0.5", "wear.total_mc=1.0")
+
+
+def run_case(name: str, waveform: str, restraint: str | None, n_frames: int, sets=FAST_SETS, prefix: str = "fvd_",
+             predict: bool = False) -> dict:
+    """mesh + simulate (+ predict with the run's wear settings) of one protocol; ``sets`` the solver's settings."""
+    run = RUNS / (prefix + "".join(c if c.isalnum() else "_" for c in name)[:52 - len(prefix)])
     shutil.rmtree(run, ignore_errors=True)
-    sets = ['mesh.level="low"', 'material.name="rigid_j2rb"', f"gait.n_frames={n_frames}",
-            f"gait.waveform={waveform}"]
+    sets = [*sets, f"gait.n_frames={n_frames}", f"gait.waveform={waveform}"]
     if restraint:
         sets.append(f'gait.restraint="{restraint}"')
     args = ["mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", run]
-    for s in sets:
-        args += ["--set", s]
+    for s_ in sets:
+        args += ["--set", s_]
     tkrwear(*args)
     t0 = time.perf_counter()
     tkrwear("simulate", "--run", run)
-    return {"run": run, "sim": summary(run), "t_sim": time.perf_counter() - t0}
+    out = {"run": run, "sim": summary(run), "t_sim": time.perf_counter() - t0}
+    if predict:
+        t0 = time.perf_counter()
+        tkrwear("predict", "--run", run)
+        out["pred"], out["t_pred"] = summary(run, "predict"), time.perf_counter() - t0
+    return out
 
 
 def figures(res: dict) -> dict:
@@ -198,28 +208,6 @@ FE_CASES = {"ISO 14243-3 (displacement), FE": ('"iso14243_3"', None),
             "ISO 14243-1 (force), FE, restraint iso14243_1_2009": ('"iso14243_1"', "iso14243_1_2009")}
 
 
-def run_fe_case(name: str, waveform: str, restraint: str | None, n_frames: int, predict: bool) -> dict:
-    """mesh + simulate (+ predict) of one protocol on the deformable knee gait (coarse, J2)."""
-    run = RUNS / ("fvd_fe_" + "".join(c if c.isalnum() else "_" for c in name)[:44])
-    shutil.rmtree(run, ignore_errors=True)
-    sets = ["mesh.size_contact_mm=2.5", f"gait.n_frames={n_frames}", "gait.max_preconditioning_cycles=2",
-            f"gait.waveform={waveform}", "wear.update_mc=0.5", "wear.total_mc=1.0"]
-    if restraint:
-        sets.append(f'gait.restraint="{restraint}"')
-    args = ["mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", run]
-    for s_ in sets:
-        args += ["--set", s_]
-    tkrwear(*args)
-    t0 = time.perf_counter()
-    tkrwear("simulate", "--run", run)
-    out = {"run": run, "sim": summary(run), "t_sim": time.perf_counter() - t0}
-    if predict:
-        t0 = time.perf_counter()
-        tkrwear("predict", "--run", run)
-        out["pred"], out["t_pred"] = summary(run, "predict"), time.perf_counter() - t0
-    return out
-
-
 def fe_figures(res: dict) -> dict:
     s = res["sim"]
     fr = s["frames"]
@@ -253,7 +241,7 @@ def main_deformable(n_frames: int, predict: bool) -> None:
     results, failed = {}, {}
     for name, (wf, rs) in FE_CASES.items():
         try:
-            results[name] = run_fe_case(name, wf, rs, n_frames, predict)
+            results[name] = run_case(name, wf, rs, n_frames, FE_SETS, "fvd_fe_", predict)
         except subprocess.CalledProcessError as err:  # a stage stopped (e.g. a frame did not converge): say so
             failed[name] = f"failed: {' '.join(map(str, err.cmd[1:3]))} (see its summary.json)"
     figs = {name: fe_figures(r) for name, r in results.items()}
