@@ -12,7 +12,12 @@ ML_NEAR = 1e-2  #: x F: below this |G3|, the joint Newton on all unknowns finish
 ML_SEARCH_MAX_IT = 15  #: Newton iterations of one ML search evaluation before it retreats
 ML_MAX_RETREATS = 3  #: failed ML search evaluations (each retreats halfway) before the step is cut back
 ML_FINISH_MAX_IT = 8  #: iterations of the joint Newton on (u, depths, t_x) that finishes the ML search
-ML_MAX_STEP_MM = 0.5  #: largest ML move (mm) of one evaluation while the root is not bracketed
+#: largest ML move (mm) of one evaluation while the root is not bracketed. At the 167.6 N swing frames
+#: the held evaluations' tangent dG3/dt_x (-30 ... -40 N/mm) is 3-5x softer than the secant slopes
+#: (-90 ... -200 N/mm), so the first step overshot the root by up to 0.3 mm; J2 first cycle at
+#: h 2.5 mm (docs/knee_gait.md, session 6): 0.5 mm 584 Newton iterations, 0.2: 542, 0.15: 535,
+#: 0.1: 526, 0.075: 507, 0.05: 550 with a cut-back; the loaded frames' steps stay below 0.05 mm
+ML_MAX_STEP_MM = 0.1
 
 
 class FreeMLSearch:
