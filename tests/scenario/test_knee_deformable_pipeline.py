@@ -33,7 +33,10 @@ def test_deformable_knee_gait_through_the_cli(tmp_path):
     for key in ("ap_micromotion_medial_um", "ap_micromotion_lateral_um", "ml_micromotion_um", "ie_rotation_deg",
                 "cumulative_backside_max_um", "cumulative_backside_mean_um"):
         assert np.isfinite(s[key]) and s[key] >= 0, key
-    assert s["max_force_residual_n"] < 1e-3 and s["max_moment_residual_nmm"] < 1e-1
+    # every frame within the Newton tolerance of its vertical force, 1e-6 max(F, 100 N) (fem/knee/model.py)
+    assert all(abs(fr["force_residual_n"]) <= 1e-6 * max(fr["axial_force_n"], 100.0) for fr in s["frames"])
+    assert s["max_force_residual_n"] <= 1e-6 * max(fr["axial_force_n"] for fr in s["frames"])
+    assert s["max_moment_residual_nmm"] < 1e-1
     assert all(fr["medial_share"] > 0.5 for fr in s["frames"] if fr["axial_force_n"] > 1000)
     for surface in ("articular", "backside"):
         f = np.load(r / f"simulate/fields_{surface}.npz")

@@ -56,7 +56,9 @@ def test_knee_gait_stage_on_two_ranks_matches_serial(tmp_path):
               "cumulative_backside_mean_um"):
         assert b[k] == pytest.approx(a[k], rel=1e-6, abs=1e-9), k
     # the converged residuals are round-off of the rank-dependent sums: both within the Newton tolerance
-    assert a["max_force_residual_n"] < 1e-3 and b["max_force_residual_n"] < 1e-3
+    for run in (a, b):  # every frame within the Newton tolerance of its vertical force, 1e-6 max(F, 100 N)
+        assert run["frames"] and all(abs(fr["force_residual_n"]) <= 1e-6 * max(fr["axial_force_n"], 100.0)
+                                     for fr in run["frames"])
     for surface in ("articular", "backside"):
         fa = np.load(serial / f"simulate/fields_{surface}.npz")
         fb = np.load(parallel / f"simulate/fields_{surface}.npz")
