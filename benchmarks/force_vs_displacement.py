@@ -159,12 +159,10 @@ def main(n_frames: int, worn: bool = False) -> None:
     results = {name: run_case(name, wf, rs, n_frames) for name, (wf, rs) in CASES.items()}
     figs = {name: figures(r) for name, r in results.items()}
     if worn:
+        extra = {name: worn_figures(results[name]) for name in WORN_CASES}
+        blank = dict.fromkeys(extra[WORN_CASES[0]], "")
         for name in CASES:
-            extra = worn_figures(results[name]) if name in WORN_CASES else {}
-            figs[name].update(extra)
-        keys = [k for k in figs[WORN_CASES[0]] if k not in figs[list(CASES)[-1]]]
-        for name in CASES:
-            figs[name].update({k: "" for k in keys if k not in figs[name]})
+            figs[name].update(extra.get(name, blank))
     base = figs["ISO 14243-3 (displacement)"]
     rows = []
     for key in next(iter(figs.values())):
