@@ -45,7 +45,8 @@ def check_solver_settings(cfg) -> None:
       plane and lock faces, the rigid-body fast path has no tray);
     * ``cad.femur_mesh``: honoured by the rigid-body fast path only (the deformable gait's femur is
       the analytic condyle pair);
-    * ``gait.stress_frames_percent`` (a list): the rigid-body fast path has no insert stress.
+    * ``gait.stress_frames_percent`` (a list): the rigid-body fast path has no insert stress;
+    * ``solver.linear`` / ``solver.mumps_blr_tolerance`` other than the defaults: the fast path has no FE solve.
 
     A force-controlled ``gait.waveform`` (ISO 14243-1) is honoured by both solvers (AP and IE by
     equilibrium with the restraint: docs/knee_rigid.md, docs/knee_gait.md); its refusals of
@@ -59,6 +60,10 @@ def check_solver_settings(cfg) -> None:
     if cad is not None and cad.femur_mesh and not cfg.material.is_rigid:
         raise TkrwearError(f"cad.femur_mesh = {cad.femur_mesh!r}: the deformable knee gait uses the analytic condyles; "
                            f"only the rigid-body fast path (material.name = 'rigid_*') honours a CAD femur")
+    if cfg.material.is_rigid and (cfg.solver.linear != "lu" or cfg.solver.mumps_blr_tolerance != 0.0):
+        raise TkrwearError(f"solver.linear = {cfg.solver.linear!r} / solver.mumps_blr_tolerance = "
+                           f"{cfg.solver.mumps_blr_tolerance}: the rigid-body fast path solves no linear FE system; "
+                           f"remove the keys or use a deformable material (material.name = 'j2')")
     if cfg.material.is_rigid and cfg.gait.stress_frames_percent:
         raise TkrwearError(f"gait.stress_frames_percent = {cfg.gait.stress_frames_percent}: the rigid-body fast path "
                            f"has no deformable insert and writes no stress fields; remove the key or use a deformable "
