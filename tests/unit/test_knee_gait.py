@@ -216,9 +216,9 @@ def test_warm_start_on_a_worn_insert(mesh, run_cocr, tmp_path):
 
 
 def test_free_femur_ml_reaches_ml_force_equilibrium(mesh, run_cocr):
-    """The default (gait.femur_ml = free): the femur's ML position is found by equilibrium and its ML
-    contact force vanishes; femur_ml = fixed holds it at 0 and records the ML reaction instead."""
-    assert _cfg().gait.femur_ml == "free"
+    """The default (gait.femur_ml unset: free on the deformable gait): the femur's ML position is found by
+    equilibrium and its ML contact force vanishes; femur_ml = fixed holds it at 0 and records the ML reaction."""
+    assert _cfg().gait.femur_ml is None
     for r, (_, kin) in zip(run_cocr.records, FRAMES):
         F = kin.axial_force_n
         assert abs(r.ml_force_residual_n) <= 1e-5 * F, r

@@ -19,6 +19,11 @@ from tkrwear_cli.loading.iso14243 import DEFAULT_RESTRAINT_NAME, RESTRAINTS
 #: sections of a knee config that define the mesh
 KNEE_MESH_SECTIONS = ("insert", "femur", "lock", "tray", "mesh", "name", "cad")
 
+#: knee settings the rigid-body fast path does not read beyond ``solver.*`` (the lock and tray shape the mesh it
+#: reads): refused there with a value other than the default (``KneeRunConfig._rigid_path_settings``)
+RIGID_UNREAD = ("gait.cycle_time_s", "gait.max_preconditioning_cycles", "gait.preconditioning_micromotion_rtol",
+                "contact.tray_finish", "contact.penalty_stiffness_factor", "wear.mode_mechanism_backside")
+
 #: backside friction coefficient by tray finish (seed 3.3.2-3.3.3)
 TRAY_FRICTION = {"cocr_polished": 0.04, "ti_grit_blasted": 0.5}
 
@@ -47,9 +52,10 @@ class GaitSection(Section):
         0.05, gt=0, lt=1, description="preconditioning stops when the peak cumulative backside micromotion changes "
         "by less than this fraction between two cycles (deformable gait)")
     axial_offset_medial_fraction: float = Field(0.07, ge=0, le=0.3, description="ISO load offset / tray width")
-    femur_ml: Literal["fixed", "free"] = Field(
-        "free", description="femur ML translation: free (found by ML force equilibrium, ISO 14243-3) or "
-        "held at 0 (the ML reaction is then recorded per frame; docs/knee_gait.md)")
+    femur_ml: Literal["fixed", "free"] | None = Field(
+        None, description="femur ML translation: free (found by ML force equilibrium, ISO 14243-3) or "
+        "held at 0 (the ML reaction is then recorded per frame; docs/knee_gait.md); None: free on the deformable "
+        "gait, held on the rigid-body fast path (which has no ML freedom and refuses 'free')")
     axial_force_scale: float = Field(1.0, gt=0, le=3, description="test condition: axial force x factor")
     ie_rotation_scale: float = Field(1.0, ge=0, le=5, description="test condition: IE rotation x factor")
     ap_displacement_scale: float = Field(1.0, ge=0, le=5, description="test condition: AP displacement x factor")
@@ -122,6 +128,26 @@ class KneeRunConfig(KneeDesign):
     @model_validator(mode="after")
     def _friction_law_settings(self):
         self.contact.check_law_keys(self.material.name if self.material.is_rigid else None)
+        return self
+
+    @model_validator(mode="after")
+    def _rigid_path_settings(self):
+        """Refuse a setting the rigid-body fast path does not read, given with a value other than its default
+        (the lock and tray shape the mesh, which the fast path reads; the FE solver, penalty, gait preconditioning,
+        backside and free femur ML do not exist there)."""
+        if not self.material.is_rigid:
+            return self
+        if self.gait.femur_ml == "free":
+            raise ValueError(f"gait.femur_ml = 'free': the rigid-body fast path (material.name = "
+                             f"{self.material.name!r}) holds the femur's ML position (the fixture carries the ML "
+                             "force); expected 'fixed' or no key, or a deformable material (e.g. 'j2')")
+        for key in (*RIGID_UNREAD, *(f"solver.{k}" for k in SolverSection.model_fields)):
+            section, name = key.split(".")
+            sec = getattr(self, section)
+            if getattr(sec, name) != type(sec).model_fields[name].default:
+                raise ValueError(f"{key} = {getattr(sec, name)!r}: the rigid-body fast path (material.name = "
+                                 f"{self.material.name!r}) does not read it; remove the key or use a deformable "
+                                 "material (e.g. 'j2')")
         return self
 
     @model_validator(mode="after")

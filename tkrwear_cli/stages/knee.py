@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tkrwear_cli.config.knee import RIGID_UNREAD
 from tkrwear_cli.errors import TkrwearError
 
 #: the FE gait's final state, written by simulate (pickle; read back only by this tool)
@@ -22,14 +23,10 @@ GAIT_STATE = "gait_state.pkl"
 GAIT_SECTIONS = ("material", "gait", "contact", "solver")
 
 
-#: settings the rigid-body fast path does not read (contact/knee_rigid.py reads material.name, gait waveform,
-#: frames, scales and load offset, contact friction and slip regularisation, femur, insert via the mesh's
-#: articular surface, tray ML width): the lock (it shapes the solid, not the articular surface), the tray
-#: finish and AP depth, the FE penalty and solver, the FE gait's ML mode and preconditioning, the backside
-#: wear mode. A study varying one of them on the fast path is refused (stages/sweep.py).
-RIGID_IGNORES = ("lock.", "tray.tray_ap_depth_mm", "contact.tray_finish", "contact.penalty_stiffness_factor", "solver.",
-                 "gait.femur_ml", "gait.max_preconditioning_cycles", "gait.preconditioning_micromotion_rtol",
-                 "gait.cycle_time_s", "wear.mode_mechanism_backside")
+#: settings the rigid-body fast path does not read: those refused on it at validation (``config.knee.RIGID_UNREAD``,
+#: ``solver.*``, ``gait.femur_ml = "free"``) and the lock and tray AP depth, which shape the mesh but not the
+#: articular surface the fast path reads: a study varying one of them on the fast path is refused (stages/sweep.py).
+RIGID_IGNORES = ("lock.", "tray.tray_ap_depth_mm", "solver.", "gait.femur_ml", *RIGID_UNREAD)
 
 
 def solver_name(cfg) -> str:
@@ -46,7 +43,8 @@ def check_solver_settings(cfg) -> None:
     * ``cad.femur_mesh``: honoured by the rigid-body fast path only (the deformable gait's femur is
       the analytic condyle pair);
     * ``gait.stress_frames_percent`` (a list): the rigid-body fast path has no insert stress;
-    * ``solver.linear`` / ``solver.mumps_blr_tolerance`` other than the defaults: the fast path has no FE solve.
+    (The settings the fast path does not read, ``solver.*`` among them, are refused when the config is
+    validated: ``config.knee.KneeRunConfig._rigid_path_settings``.)
 
     A force-controlled ``gait.waveform`` (ISO 14243-1) is honoured by both solvers (AP and IE by
     equilibrium with the restraint: docs/knee_rigid.md, docs/knee_gait.md); its refusals of
@@ -60,10 +58,6 @@ def check_solver_settings(cfg) -> None:
     if cad is not None and cad.femur_mesh and not cfg.material.is_rigid:
         raise TkrwearError(f"cad.femur_mesh = {cad.femur_mesh!r}: the deformable knee gait uses the analytic condyles; "
                            f"only the rigid-body fast path (material.name = 'rigid_*') honours a CAD femur")
-    if cfg.material.is_rigid and (cfg.solver.linear != "lu" or cfg.solver.mumps_blr_tolerance != 0.0):
-        raise TkrwearError(f"solver.linear = {cfg.solver.linear!r} / solver.mumps_blr_tolerance = "
-                           f"{cfg.solver.mumps_blr_tolerance}: the rigid-body fast path solves no linear FE system; "
-                           f"remove the keys or use a deformable material (material.name = 'j2')")
     if cfg.material.is_rigid and cfg.gait.stress_frames_percent:
         raise TkrwearError(f"gait.stress_frames_percent = {cfg.gait.stress_frames_percent}: the rigid-body fast path "
                            f"has no deformable insert and writes no stress fields; remove the key or use a deformable "
@@ -141,7 +135,7 @@ def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict
         "cumulative_backside_max_um": float(cum.max(initial=0.0)), "cumulative_backside_mean_um": float(cum.mean()),
         "max_force_residual_n": max(abs(r.force_residual_n) for r in res.records),
         "max_moment_residual_nmm": max(abs(r.moment_residual_nmm) for r in res.records),
-        "femur_ml": cfg.gait.femur_ml,
+        "femur_ml": cfg.gait.femur_ml or "free",
         "max_ml_force_residual_n": max(abs(r.ml_force_residual_n) for r in res.records),
         "femur_ml_travel_mm": float(np.ptp([r.ml_translation_mm for r in last_recs])),
         "ml_note": "femur_ml free: ML position found by ML force equilibrium (max_ml_force_residual_n is its "

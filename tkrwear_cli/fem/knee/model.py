@@ -113,8 +113,8 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         forms = build_forms(self, ft)  # binds friction_states
         self._fz_forms, self._tray_fz, self.tray_by_tag = forms.fz_forms, forms.tray_fz, forms.tray_by_tag
         self._tray_loads = forms.tray_loads
-        #: ML of the femur: "free" (ISO 14243-3; third unknown, G3 = 0) or "fixed" at t_x = 0
-        self.ml_free = cfg.gait.femur_ml == "free"
+        #: ML of the femur: "free" (ISO 14243-3; third unknown, G3 = 0; None, the default) or "fixed" at t_x = 0
+        self.ml_free = cfg.gait.femur_ml != "fixed"
         #: the solver's unknowns / equations, as indices into c_par / forms.G: depths, ML if free, AP and IE
         #: under force control (G4 = -F_AP - F_r, G5 = -T_IE - T_r: the tray's AP / IE balance)
         self.idx = [0, 1] + ([2] if self.ml_free else []) + ([3, 4] if self.force_control else [])
