@@ -11,6 +11,7 @@ ML_SEARCH_TOL = 1e-3  #: x F: equilibrium tolerance of the ML search's evaluatio
 ML_NEAR = 1e-2  #: x F: below this |G3|, the joint Newton on all unknowns finishes the ML search
 ML_SEARCH_MAX_IT = 15  #: Newton iterations of one ML search evaluation before it retreats
 ML_MAX_RETREATS = 3  #: failed ML search evaluations (each retreats halfway) before the step is cut back
+ML_STALL_R = 3e-3  #: x F: a held evaluation stalled below this |R| (and near the ML root) goes to the joint Newton
 ML_FINISH_MAX_IT = 8  #: iterations of the joint Newton on (u, depths, t_x) that finishes the ML search
 #: largest ML move (mm) of one evaluation while the root is not bracketed. At the 167.6 N swing frames
 #: the held evaluations' tangent dG3/dt_x (-30 ... -40 N/mm) is 3-5x softer than the secant slopes
@@ -18,6 +19,13 @@ ML_FINISH_MAX_IT = 8  #: iterations of the joint Newton on (u, depths, t_x) that
 #: h 2.5 mm (docs/knee_gait.md, session 6): 0.5 mm 584 Newton iterations, 0.2: 542, 0.15: 535,
 #: 0.1: 526, 0.075: 507, 0.05: 550 with a cut-back; the loaded frames' steps stay below 0.05 mm
 ML_MAX_STEP_MM = 0.1
+
+
+def _stalled_near_root(br: BorderedResult, F: float) -> bool:
+    """Whether a held evaluation that did not converge ended with finite residuals, |G3| <= ML_NEAR x F and
+    |R| <= ML_STALL_R x F: close enough for the joint Newton (``FreeMLSearch._solve_free_ml``)."""
+    g3, rn = float(br.g_residuals[2]), float(br.residual_norm)
+    return br.reason == "max iterations" and abs(g3) <= ML_NEAR * F and rn <= ML_STALL_R * F
 
 
 class FreeMLSearch:
@@ -78,10 +86,18 @@ class FreeMLSearch:
             if fin.converged:
                 return done(fin)
             restore(good)
-        near, below, above, retreats = False, None, None, 0
+        near, below, above, retreats, stall_tried = False, None, None, 0, False
         br = newton(loose, ML_SEARCH_MAX_IT, held=held, min_it=1 if self._k_ml is None else 0)
         for _ in range(ML_MAX_EVALUATIONS):
             x = float(self.c_par[2].value)
+            if not (br.converged or near or stall_tried) and total < budget and _stalled_near_root(br, F):
+                # a held evaluation that stalls with the ML force already near the root: the field creeps (the
+                # held femur pressed on the dish flank), the joint Newton on all unknowns finishes from there;
+                # if it fails, the evaluation retreats as below
+                stall_tried = True
+                fin = newton(tols, ML_FINISH_MAX_IT, held=keep)
+                if fin.converged:
+                    return done(fin)
             if not br.converged:
                 if near or retreats >= ML_MAX_RETREATS or total >= budget:
                     break

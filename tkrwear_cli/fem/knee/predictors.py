@@ -114,7 +114,7 @@ class Predictors:
                 self.start_residuals = (rn, g)
                 return "cycle"
         cands = {}
-        for name, setter in (("cycle", self.apply_hint), ("secant", self.extrapolate)):
+        for name, setter in (("secant", self.extrapolate), ("cycle", self.apply_hint)):
             if step_len is not None and setter(step_len):
                 cands[name] = (self.u.x.array.copy(), [float(c.value) for c in self.c_par])
         self.u.x.array[:] = self.u_old.x.array
