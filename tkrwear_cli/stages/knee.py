@@ -128,6 +128,7 @@ def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict
         "backside_friction": cfg.contact.backside_friction, "cycles_run": len(res.cycles),
         "preconditioning_converged": bool(res.preconditioning_converged),
         "cycle_summaries": [c.__dict__ for c in res.cycles], "resumed_from": res.resumed_from,
+        "frame_iterations": [[r.newton_iterations for r in res.records if r.cycle == c.cycle] for c in res.cycles],
         "warm_started": res.warm_started,
         "ap_micromotion_medial_um": last.ap_range_medial_um, "ap_micromotion_lateral_um": last.ap_range_lateral_um,
         "ap_max_medial_um": last.ap_max_medial_um, "ap_max_lateral_um": last.ap_max_lateral_um,

@@ -119,6 +119,7 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
                                  "mesh_lost_mm3": float(sum(r.surfaces[s]["wear_volume_mesh_mm3"] for r in records))}
                              for s in surfaces},
             "cumulative_max_wear_depth_mm": depth_max,
+            "gait_runs": meta.get("gait_runs", []),
             "plots": plots, "worn_files": worn_files, "wall_s": time.perf_counter() - t0,
         }
         write_json(tmp / SUMMARY, summary)
@@ -195,7 +196,9 @@ def _evolve_condition(run_dir: Path, cfg, k_by_surface, cond: str, progress, t0,
             meta.update({k: v for k, v in cached[1].items() if k != "frames"})
             return cached[0]
         fields, _, m = knee_fields(cfg, msh, chain=chain, progress=gp)
+        runs = meta.get("gait_runs", [])
         meta.update(m)
+        meta["gait_runs"] = runs + [_gait_run(m)]
         return fields
 
     def on_update(rec):
@@ -216,6 +219,15 @@ def _evolve_condition(run_dir: Path, cfg, k_by_surface, cond: str, progress, t0,
     records = evolve(msh0, simulate, law_factory(w, cfg.contact, k_by_surface), intervals,
                      ck.dir, creep=w.creep, progress=on_update, checkpoint=ck, carry={"chain": chain, "meta": meta})
     return records, meta
+
+
+def _gait_run(m: dict) -> dict:
+    """The solver figures of one worn insert's FE gait (``knee_fields`` meta): per cycle the Newton iterations,
+    those of each frame and the solver's counts (residuals, tangents, factorisations, linear solves)."""
+    return {"warm_started": bool(m.get("warm_started")), "wall_s": m.get("wall_s"),
+            "cycles": [{"cycle": c["cycle"], "newton_iterations": c["newton_iterations"], "frame_iterations": its,
+                        "solver_counts": c.get("solver_counts", {}), "peak_cumulative_um": c["peak_cumulative_um"]}
+                       for c, its in zip(m.get("cycle_summaries", []), m.get("frame_iterations", []))]}
 
 
 def _loop_checkpoint(run_dir: Path, cfg, k_by_surface, cond: str):
