@@ -49,7 +49,9 @@ class FreeMLSearch:
         from there one Newton on all unknowns (t_x free) finishes to the full tolerances, or, if
         it fails within ``ML_FINISH_MAX_IT`` iterations, the search goes on with evaluations to
         the full tolerances. An evaluation that fails retreats halfway to the last equilibrium
-        found. A start from the cycle predictor (a preconditioned cycle) whose ML force is already
+        found; one that stalls (``max iterations``) with |G3| <= ML_NEAR x F and |R| <= ML_STALL_R x F goes to
+        the joint Newton first (once per (sub)step; if that fails, it retreats). A start from the cycle
+        predictor (a preconditioned cycle) whose ML force is already
         within ML_NEAR x F goes to the joint Newton directly. (Solving t_x in the same Newton as u
         oscillated at the 168-372 N swing frames: docs/knee_gait.md.)
         ``extra_held``: further solver unknowns held throughout (force control: the femur's AP / IE,

@@ -118,9 +118,11 @@ class Predictors:
             if step_len is not None and setter(step_len):
                 cands[name] = (self.u.x.array.copy(), [float(c.value) for c in self.c_par])
         self.u.x.array[:] = self.u_old.x.array
-        # the geometric and force starts keep the ML position of the last candidate set above (the
-        # secant's extrapolation when there is one): resetting it to the committed one cost 16.2
-        # against 12.0 Newton iterations per frame in a J2 first cycle at h 2.5 mm (docs/knee_gait.md)
+        # the geometric and force starts keep the ML position of the last candidate set above: the cycle
+        # predictor's (a warm start's first cycle: the previous geometry's ML increment of this frame), else the
+        # secant's extrapolation. Resetting it to the committed one cost 16.2 against 12.0 Newton iterations per
+        # frame in a J2 first cycle at h 2.5 mm; the secant's instead of the cycle's cost 591 against 552 in the
+        # first cycles of two worn updates (24 frames; docs/knee_gait.md)
         self.predict_depths(kin)
         cands["geometric"] = (self.u.x.array.copy(), [float(c.value) for c in self.c_par])
         if self.match_force_depths(kin):
