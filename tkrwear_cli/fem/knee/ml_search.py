@@ -11,7 +11,10 @@ ML_SEARCH_TOL = 1e-3  #: x F: equilibrium tolerance of the ML search's evaluatio
 ML_NEAR = 1e-2  #: x F: below this |G3|, the joint Newton on all unknowns finishes the ML search
 ML_SEARCH_MAX_IT = 15  #: Newton iterations of one ML search evaluation before it retreats
 ML_MAX_RETREATS = 3  #: failed ML search evaluations (each retreats halfway) before the step is cut back
-ML_STALL_R = 3e-3  #: x F: a held evaluation stalled below this |R| (and near the ML root) goes to the joint Newton
+#: x F: a held evaluation stalled below this |R| (and near the ML root) goes to the joint Newton. Worn update,
+#: J2, h 2.5 mm: stalled at 1.7e-3 F (frame 8) the joint Newton finished in 5; at 7e-3 F (frame 5) it failed
+#: in 8 (docs/knee_gait.md, session 7)
+ML_STALL_R = 3e-3
 ML_FINISH_MAX_IT = 8  #: iterations of the joint Newton on (u, depths, t_x) that finishes the ML search
 #: largest ML move (mm) of one evaluation while the root is not bracketed. At the 167.6 N swing frames
 #: the held evaluations' tangent dG3/dt_x (-30 ... -40 N/mm) is 3-5x softer than the secant slopes
