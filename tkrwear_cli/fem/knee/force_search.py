@@ -1,4 +1,4 @@
-"""ISO 14243-1 force control: the femur's AP / IE equilibrium as an outer Newton around the held solve."""
+"""ISO 14243-1 force control: the femur's AP / IE equilibrium as an outer secant Newton around the held solve."""
 
 from __future__ import annotations
 
@@ -7,78 +7,119 @@ import numpy as np
 from tkrwear_cli.fem.bordered import BorderedResult
 from tkrwear_cli.fem.knee.kinematics import Kinematics
 
-FC_MAX_OUTER = 20  #: outer AP / IE Newton steps per (sub)step before it is cut back
-FC_MAX_HALVINGS = 4  #: halvings of one outer step without decrease before the (sub)step is cut back
+FC_MAX_OUTER = 24  #: held solves (outer AP / IE evaluations) per (sub)step before it is cut back
+FC_MAX_REJECTIONS = 6  #: consecutive rejected outer trials (each shrinks the step) before the (sub)step is cut back
 #: largest outer step of the femur's AP translation (mm) and IE rotation (rad; 0.05 rad = 2.9 deg); measured on a
 #: swing sequence (tests: 800 -> 372 -> 168 N, AP -2.1 -> +2.6 mm): 34 + 60 + 147 Newton iterations, against
-#: 37 + 127 + 188 with (0.5, 0.02) and 34 + 165 + 197 with (4, 0.1)
+#: 37 + 127 + 188 with (0.5, 0.02) and 34 + 165 + 197 with (4, 0.1) (with the exact-tangent outer Newton)
 FC_MAX_STEP = np.array([2.0, 0.05])
+
+
+def broyden_update(J: np.ndarray, dx: np.ndarray, dg: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """Good Broyden update of the 2 x 2 outer Jacobian with the secant pair (dx, dg).
+
+    J+ = J + (dg - J dx) (W dx)^T / (dx^T W dx), W = diag(scale^-2) (``scale`` the unknowns' units:
+    mm and rad): J+ dx = dg exactly, and J+ v = J v for every v W-orthogonal to dx.
+    """
+    w = dx / scale**2
+    den = float(dx @ w)
+    if not den > 0.0:
+        return J
+    return J + np.outer(dg - J @ dx, w) / den
 
 
 class ForceControlSearch:
     """The AP / IE equilibrium of ``KneeGaitModel`` under force control (a mixin; ``gait.waveform = "iso14243_1"``).
 
     Uses the model's ``solver`` (the femur's t_y and psi are its unknowns ``idx.index(3)``, ``idx.index(4)``) and
-    ``_solve_held`` (the equilibrium of the other unknowns with some held, free ML included).
+    ``_solve_held`` (the equilibrium of the other unknowns with some held, free ML included). ``fc_trace`` holds the
+    last (sub)step's outer evaluations: (t_y mm, psi rad, G4 - g4 N, G5 - g5 N mm, Newton iterations, converged,
+    accepted).
     """
 
     def _solve_force(self, kin: Kinematics, tols: dict, F: float) -> BorderedResult:
         """Equilibrium with the AP force and IE torque balanced (G4 = -F_AP, G5 = -T_IE, restraint included).
 
-        Each outer step solves the other equations with (t_y, psi) held (``_solve_held``: the
-        displacement-controlled problem, robust), takes the reduced 2 x 2 derivative
-        S_r = dG_h/dp_h of the AP / IE balance along that equilibrium path from the last tangent
-        (``BorderedNewton.reduced_sensitivity``: exact B, C, D and the restraint slope) and moves
-        (t_y, psi) by the Newton step -S_r^-1 (G_h - g_h), bounded by ``FC_MAX_STEP``, with the tangent
-        predictor of u and the free unknowns (``add_sensitivity_step``). A step that does not decrease
-        sum_h (G_h - g_h)^2 / tol_h^2 (or whose held solve fails) is halved from the last accepted point
-        (held values set directly, no predictor), at most ``FC_MAX_HALVINGS`` times before the (sub)step is cut
-        back. The balance softens as the
-        articular contact goes from stick to slip (the regularised Coulomb law), so Newton steps from the
-        stiffer stuck state undershoot and approach the root from one side. (Solving t_y and psi in the same
-        Newton as u took 60-190 iterations and cut-backs per frame on the coarse AMK, and failed on an
-        unloading frame: the joint steps jump between stick and slip.)
+        Each outer evaluation solves the other equations with x = (t_y, psi) held (``_solve_held``: the
+        displacement-controlled problem, robust) and gives the balance residual g(x) = (G4 - g4, G5 - g5).
+        The outer iteration is a secant (Broyden) Newton with a trust region: the Jacobian J starts as the
+        exact reduced derivative dG_h/dp_h along the equilibrium path at the first point
+        (``BorderedNewton.reduced_sensitivity``: exact B, C, D and the restraint slope) and takes a Broyden
+        update (:func:`broyden_update`) from every converged evaluation, accepted or not; the step
+        -J^-1 g is scaled to at most rho ``FC_MAX_STEP``. A trial is accepted when it decreases
+        sum_h g_h^2 / tol_h^2; accepted steps move (u, free unknowns) by the tangent predictor
+        (``add_sensitivity_step``) and double rho (at most 1); a rejected trial restores the last accepted point
+        and halves rho below its step. Why: the regularised Coulomb friction makes g nearly piecewise linear with
+        steep stick segments, and the exact tangent of a sliding state is 10-20 times softer than the secant
+        through the root (measured: J2 insert, 168 N swing frame at 83 % of the 12-frame cycle, coarse AMK), so
+        Newton steps on the exact tangent overshot and halving along them stalled ("halved 4 times without
+        decrease" after 4 cut-backs); the secant learns the stick stiffness from the rejected trial.
         """
         sol = self.solver
         h = [self.idx.index(3), self.idx.index(4)]
         tol_h = np.asarray(tols["tol_g"], float)[h]
-        total, r, good, alpha, step = 0, None, None, 1.0, None
+        total, r, good, step, J, rho, rejections = 0, None, None, None, None, 1.0, 0
+        self.fc_trace = []
         for _ in range(FC_MAX_OUTER):
             r = self._solve_held(kin, tols, F, h)
             total += r.iterations
+            x = np.array([float(sol.params[j].value) for j in h])
             g_h = np.asarray(r.g_residuals, float)[h]
             merit = float(np.sum((g_h / tol_h) ** 2)) if r.converged else np.inf
-            if good is not None and not merit < (1.0 - 1e-4 * alpha) * good[3]:
-                # no decrease: back to the last accepted point, half the step (held values set directly)
-                if alpha <= 0.5 ** FC_MAX_HALVINGS:
+            accepted = good is None or merit < (1.0 - 1e-4) * good[3]
+            self.fc_trace.append((float(x[0]), float(x[1]), float(g_h[0]), float(g_h[1]), r.iterations,
+                                  bool(r.converged), bool(accepted and r.converged)))
+            if good is not None and r.converged:
+                J = broyden_update(J, x - good[2], g_h - good[4], FC_MAX_STEP)
+            if not accepted:
+                rejections += 1
+                if rejections > FC_MAX_REJECTIONS:
                     return BorderedResult(False, total, r.residual_norm, r.g_residuals,
-                                          f"AP/IE step halved {FC_MAX_HALVINGS} times without decrease")
-                alpha *= 0.5
+                                          f"AP/IE trial rejected {FC_MAX_REJECTIONS} times in a row")
+                rho = 0.5 * min(rho, float(np.max(np.abs(step) / FC_MAX_STEP)))
                 self._restore_state(good)
-                for j, v in zip(h, good[2] + alpha * step):
+                step = self._outer_step(J, good[4], rho)
+                if step is None:
+                    return BorderedResult(False, total, r.residual_norm, r.g_residuals, "singular AP/IE secant")
+                for j, v in zip(h, good[2] + step):  # from the last accepted point: held values set directly
                     sol.params[j].value = float(v)
                 continue
             if not r.converged:
                 return BorderedResult(False, total, r.residual_norm, r.g_residuals, f"AP/IE held: {r.reason}")
             if np.all(np.abs(g_h) <= tol_h):
                 return BorderedResult(True, total, r.residual_norm, r.g_residuals, "converged")
+            if good is not None:
+                rho = min(1.0, 2.0 * rho)
+            rejections = 0
             sens = sol.reduced_sensitivity(h)
             if sens is None:  # converged at its start: form the tangent there
                 total += sol.solve(self._targets(kin), **{**tols, "max_it": 1}, held=h, min_it=1).iterations
                 sens = sol.reduced_sensitivity(h)
-            try:
-                step = np.linalg.solve(sens[0], -g_h)
-            except (np.linalg.LinAlgError, TypeError):
+            if J is None:
+                J = None if sens is None else np.array(sens[0], float)
+            step = self._outer_step(J, g_h, rho)
+            if step is None:
                 return BorderedResult(False, total, r.residual_norm, r.g_residuals, "singular AP/IE tangent")
-            over = np.max(np.abs(step) / FC_MAX_STEP)
-            if over > 1.0:
-                step = step / over
-            good = (self.u.x.array.copy(), [float(c.value) for c in self.c_par],
-                    np.array([float(sol.params[j].value) for j in h]), merit)
-            alpha = 1.0
-            sol.add_sensitivity_step(h, step)
+            good = (self.u.x.array.copy(), [float(c.value) for c in self.c_par], x, merit, g_h)
+            if not (sens is not None and sol.add_sensitivity_step(h, step)):
+                for j, v in zip(h, x + step):
+                    sol.params[j].value = float(v)
         return BorderedResult(False, total, r.residual_norm, r.g_residuals,
-                              f"AP/IE balance not reached in {FC_MAX_OUTER} outer steps")
+                              f"AP/IE balance not reached in {FC_MAX_OUTER} outer evaluations")
+
+    @staticmethod
+    def _outer_step(J, g_h: np.ndarray, rho: float):
+        """The Newton step -J^-1 g_h scaled to at most rho ``FC_MAX_STEP`` (None if J is singular or missing)."""
+        if J is None:
+            return None
+        try:
+            step = np.linalg.solve(J, -g_h)
+        except np.linalg.LinAlgError:
+            return None
+        if not np.all(np.isfinite(step)):
+            return None
+        over = float(np.max(np.abs(step) / FC_MAX_STEP)) / rho
+        return step / over if over > 1.0 else step
 
     def _restore_state(self, state):
         """Set (u, c_par) to a state saved by ``_solve_force``."""
