@@ -6,6 +6,7 @@ import numpy as np
 
 from tkrwear_cli.fem.bordered import BorderedResult
 from tkrwear_cli.fem.knee.kinematics import Kinematics
+from tkrwear_cli.fem.knee.rigid_guide import GUIDE_BOUND, RigidGuide
 
 FC_MAX_OUTER = 24  #: held solves (outer AP / IE evaluations) per (sub)step before it is cut back
 FC_MAX_REJECTIONS = 6  #: consecutive rejected outer trials (each shrinks the step) before the (sub)step is cut back
@@ -60,6 +61,10 @@ class ForceControlSearch:
         tol_h = np.asarray(tols["tol_g"], float)[h]
         total, r, good, step, J, rho, rejections = 0, None, None, None, None, 1.0, 0
         self.fc_trace = []
+        box = self._guide_box(kin)
+        x = np.array([float(sol.params[j].value) for j in h])
+        for j, v in zip(h, np.clip(x, *box(x))):  # the predicted start, within the guide's bound when far
+            sol.params[j].value = float(v)
         for _ in range(FC_MAX_OUTER):
             r = self._solve_held(kin, tols, F, h)
             total += r.iterations
@@ -78,9 +83,9 @@ class ForceControlSearch:
                                           f"AP/IE trial rejected {FC_MAX_REJECTIONS} times in a row")
                 rho = 0.5 * min(rho, float(np.max(np.abs(step) / FC_MAX_STEP)))
                 self._restore_state(good)
-                step = self._outer_step(J, good[4], rho)
-                if step is None:
-                    return BorderedResult(False, total, r.residual_norm, r.g_residuals, "singular AP/IE secant")
+                step = self._outer_step(J, good[4], rho, good[2], box)
+                if isinstance(step, str):
+                    return BorderedResult(False, total, r.residual_norm, r.g_residuals, step)
                 for j, v in zip(h, good[2] + step):  # from the last accepted point: held values set directly
                     sol.params[j].value = float(v)
                 continue
@@ -97,9 +102,9 @@ class ForceControlSearch:
                 sens = sol.reduced_sensitivity(h)
             if J is None:
                 J = None if sens is None else np.array(sens[0], float)
-            step = self._outer_step(J, g_h, rho)
-            if step is None:
-                return BorderedResult(False, total, r.residual_norm, r.g_residuals, "singular AP/IE tangent")
+            step = self._outer_step(J, g_h, rho, x, box)
+            if isinstance(step, str):
+                return BorderedResult(False, total, r.residual_norm, r.g_residuals, step)
             good = (self.u.x.array.copy(), [float(c.value) for c in self.c_par], x, merit, g_h)
             if not (sens is not None and sol.add_sensitivity_step(h, step)):
                 for j, v in zip(h, x + step):
@@ -107,19 +112,53 @@ class ForceControlSearch:
         return BorderedResult(False, total, r.residual_norm, r.g_residuals,
                               f"AP/IE balance not reached in {FC_MAX_OUTER} outer evaluations")
 
+    def _guide_box(self, kin: Kinematics):
+        """The bounds of the outer trials (a callable: trial x -> (lo, hi) in (t_y mm, psi rad)).
+
+        Unbounded while the trials stay within ``GUIDE_BOUND`` of the committed (t_y, psi); the first trial
+        beyond it solves the fast path's (sub)step (``RigidGuide.solve``, from the committed pose:
+        ``fc_reference``), and from then on every trial is kept within ``GUIDE_BOUND`` of that solution. (Lazily:
+        the guide costs 1-30 s per swing frame on the coarse AMK, and stance frames move less than the bound.)
+        """
+        bound = np.array([GUIDE_BOUND[0], np.radians(GUIDE_BOUND[1])])
+        x0 = np.array([self.par[3], self.par[4]], float)  # committed (t_y, psi): c_par[3], c_par[4]
+        state = {"box": None}
+        self.fc_reference = None
+
+        def box(x_trial):
+            if state["box"] is None and np.any(np.abs(np.asarray(x_trial) - x0) > bound):
+                ref = None if self.guide is None else self.guide.solve(self.kin, kin, self.restraint)
+                self.fc_reference = ref
+                if ref is None:
+                    state["box"] = (np.full(2, -np.inf), np.full(2, np.inf))
+                else:
+                    x_ref = RigidGuide.femur_unknowns(ref)
+                    state["box"] = (x_ref - bound, x_ref + bound)
+            return state["box"] or (np.full(2, -np.inf), np.full(2, np.inf))
+
+        return box
+
     @staticmethod
-    def _outer_step(J, g_h: np.ndarray, rho: float):
-        """The Newton step -J^-1 g_h scaled to at most rho ``FC_MAX_STEP`` (None if J is singular or missing)."""
+    def _outer_step(J, g_h: np.ndarray, rho: float, x: np.ndarray, box):
+        """The Newton step -J^-1 g_h from ``x``, scaled to at most rho ``FC_MAX_STEP`` and cut at the bounds
+        ``box(x + step)`` (:meth:`_guide_box`); a reason string when J is singular or missing or the bound stops
+        the step."""
         if J is None:
-            return None
+            return "no AP/IE tangent"
         try:
             step = np.linalg.solve(J, -g_h)
         except np.linalg.LinAlgError:
-            return None
+            return "singular AP/IE secant"
         if not np.all(np.isfinite(step)):
-            return None
+            return "singular AP/IE secant"
         over = float(np.max(np.abs(step) / FC_MAX_STEP)) / rho
-        return step / over if over > 1.0 else step
+        step = step / over if over > 1.0 else step
+        lo, hi = box(x + step)
+        clipped = np.clip(x + step, lo, hi) - x
+        if np.all(np.abs(clipped) <= 1e-6 * np.abs(step)):
+            return (f"AP/IE root beyond the rigid-body guide's bound ({GUIDE_BOUND[0]:g} mm, {GUIDE_BOUND[1]:g} deg "
+                    f"from the fast path's solution)")
+        return clipped
 
     def _restore_state(self, state):
         """Set (u, c_par) to a state saved by ``_solve_force``."""

@@ -22,6 +22,7 @@ from tkrwear_cli.fem.knee.kinematics import Kinematics, PosedCondyle
 from tkrwear_cli.fem.knee.measures import Measures
 from tkrwear_cli.fem.knee.ml_search import ML_TOL, FreeMLSearch
 from tkrwear_cli.fem.knee.predictors import Predictors
+from tkrwear_cli.fem.knee.rigid_guide import RigidGuide
 from tkrwear_cli.fem.quadrature_material import QuadratureMaterial
 from tkrwear_cli.fem.surface import SurfaceSampler
 from tkrwear_cli.contact.rigid_parts import femoral_component, tray
@@ -89,6 +90,9 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         self.force_control = control_of(cfg.gait) == "force"
         #: the soft-tissue restraint of force control (assumed values, docs/loading.md), else None
         self.restraint = gait_restraint(cfg.gait) if self.force_control else None
+        #: force control: the fast path's AP / IE of each (sub)step, the outer search's start and bound
+        self.guide = RigidGuide(cfg, msh_path) if self.force_control else None
+        self.fc_trace, self.fc_reference = [], None  #: the last outer AP / IE search (``force_search``)
         #: the bordered unknowns: medial and lateral condyle depth (mm, down), femur ML translation (mm, + medial)
         #: and, under force control, the femur's AP translation t_y (mm, = -AP displacement of the tray) and
         #: rotation psi about z (rad, = -IE rotation of the tray)
