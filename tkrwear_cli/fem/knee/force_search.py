@@ -83,7 +83,7 @@ class ForceControlSearch:
                                           f"AP/IE trial rejected {FC_MAX_REJECTIONS} times in a row")
                 rho = 0.5 * min(rho, float(np.max(np.abs(step) / FC_MAX_STEP)))
                 self._restore_state(good)
-                step = self._outer_step(J, good[4], rho, good[2], box)
+                step = self._outer_step(self._restoring(J, F), good[4], rho, good[2], box)
                 if isinstance(step, str):
                     return BorderedResult(False, total, r.residual_norm, r.g_residuals, step)
                 for j, v in zip(h, good[2] + step):  # from the last accepted point: held values set directly
@@ -102,7 +102,7 @@ class ForceControlSearch:
                 sens = sol.reduced_sensitivity(h)
             if J is None:
                 J = None if sens is None else np.array(sens[0], float)
-            step = self._outer_step(J, g_h, rho, x, box)
+            step = self._outer_step(self._restoring(J, F), g_h, rho, x, box)
             if isinstance(step, str):
                 return BorderedResult(False, total, r.residual_norm, r.g_residuals, step)
             good = (self.u.x.array.copy(), [float(c.value) for c in self.c_par], x, merit, g_h)
@@ -111,6 +111,24 @@ class ForceControlSearch:
                     sol.params[j].value = float(v)
         return BorderedResult(False, total, r.residual_norm, r.g_residuals,
                               f"AP/IE balance not reached in {FC_MAX_OUTER} outer evaluations")
+
+    def _restoring(self, J, F: float):
+        """``J``, or its diagonal raised to the smallest restoring slopes when J is not restoring.
+
+        A restoring J has dG4/dt_y > 0, dG5/dpsi > 0 and det J > 0 (a femur moved by +t_y meets a restoring
+        contact and restraint); otherwise (a secant across a stick / slip switch, or a tangent near a fold)
+        the diagonal with at least the restraint's stiffness, k_AP (N/mm) and k_IE (N mm/deg, x 180/pi per
+        rad), each at least 1e-3 F per mm (AP) and 1e-3 F x tray width per deg (IE), the fast path's
+        ``ForceControl.min_slope``.
+        """
+        if J is None:
+            return None
+        if J[0, 0] > 0.0 and J[1, 1] > 0.0 and np.linalg.det(J) > 0.0:
+            return J
+        r, width = self.restraint, float(self.cfg.tray.tray_ml_width_mm)
+        k_min = np.array([max(r.ap_stiffness_n_per_mm, 1e-3 * F),
+                          np.degrees(1.0) * max(r.ie_stiffness_nmm_per_deg, 1e-3 * F * width)])
+        return np.diag(np.maximum(np.diag(J), k_min))
 
     def _guide_box(self, kin: Kinematics):
         """The bounds of the outer trials (a callable: trial x -> (lo, hi) in (t_y mm, psi rad)).
