@@ -8,7 +8,8 @@ exact derivative, so the search's logic is checked in milliseconds, against know
   stopped there ("AP/IE step halved 4 times without decrease", as the J2 swing frame at 83 % of the 12-frame cycle
   did); the secant search converges.
 - Branches: g_AP = k (t - 1)(t - 4)(t - 7) / 9 has stable roots at t_y = 1 mm and 7 mm; from a start at 6 mm the
-  unbounded search lands on the far one, the rigid-body guide (its solution at t_y = 1 mm) keeps it on the near one.
+  unbounded search lands on the far one; started at the rigid-body guide's solution (t_y = 1 mm) and kept within
+  its bound, it stays on the near one.
 """
 
 import math
@@ -98,8 +99,8 @@ def test_stick_segment_root_is_found_where_the_exact_tangent_newton_stopped():
 def test_guide_keeps_the_outer_search_on_the_near_branch():
     """g_AP = k (t - 1)(t - 4)(t - 7) / 9 (k 20 N/mm), g_IE = 1000 N mm/rad psi: from a start at t_y = 6 mm (6 mm
     from the committed 0) the search without a guide converges on the far root t_y = 7 mm; with a guide whose
-    fast-path solution is AP -1 mm (t_y = 1 mm) the start is cut to within GUIDE_BOUND of it and the search
-    converges on t_y = 1 mm, every trial within the bound."""
+    fast-path solution is AP -1 mm (t_y = 1 mm) the search starts there and converges on t_y = 1 mm, every trial
+    within GUIDE_BOUND of it."""
     kk = 20.0
 
     def g(x):
@@ -124,9 +125,9 @@ def test_guide_keeps_the_outer_search_on_the_near_branch():
     assert res.converged, res.reason
     assert guided.x()[0] == pytest.approx(1.0, abs=1e-4) and guided.fc_reference == (-1.0, 0.0)
     assert Guide.calls == 1 and all(abs(t[0] - 1.0) <= GUIDE_BOUND[0] + 1e-12 for t in guided.fc_trace)
-    # a committed state near the start and trials within the bound of it: the guide is not solved (lazily)
-    near = _Search(g, dg, np.array([0.9, 0.0]), guide=Guide(), committed=(0.8, 0.0))
-    assert near._solve_force(None, TOLS, F).converged and Guide.calls == 1 and near.fc_reference is None
+    # a guide whose fast-path solve failed (None): unbounded, from the predicted start, as without a guide
+    failed = _Search(g, dg, np.array([6.0, 0.0]), guide=SimpleNamespace(solve=lambda start, goal, restraint: None))
+    assert failed._solve_force(None, TOLS, F).converged and failed.x()[0] == pytest.approx(7.0, abs=1e-4)
 
 
 def test_a_root_beyond_the_guide_bound_is_refused():
@@ -135,7 +136,7 @@ def test_a_root_beyond_the_guide_bound_is_refused():
     g = lambda x: np.array([20.0 * (x[0] - 4.0), 1000.0 * x[1]])  # noqa: E731
     dg = lambda x: np.diag([20.0, 1000.0])  # noqa: E731
     guide = SimpleNamespace(solve=lambda start, goal, restraint: (-1.0, 0.0))
-    m = _Search(g, dg, np.array([3.0, 0.0]), guide=guide)
+    m = _Search(g, dg, np.array([3.0, 0.0]), guide=guide)  # starts at the guide's t_y = 1 mm
     res = m._solve_force(None, TOLS, F)
     assert not res.converged and "guide's bound" in res.reason
     assert m.x()[0] <= 1.0 + GUIDE_BOUND[0] + 1e-12

@@ -62,9 +62,9 @@ class ForceControlSearch:
         total, r, good, step, J, rho, rejections = 0, None, None, None, None, 1.0, 0
         self.fc_trace = []
         box = self._guide_box(kin)
-        x = np.array([float(sol.params[j].value) for j in h])
-        for j, v in zip(h, np.clip(x, *box(x))):  # the predicted start, within the guide's bound when far
-            sol.params[j].value = float(v)
+        if self.fc_reference is not None:  # the outer search starts at the fast path's solution
+            for j, v in zip(h, RigidGuide.femur_unknowns(self.fc_reference)):
+                sol.params[j].value = float(v)
         for _ in range(FC_MAX_OUTER):
             r = self._solve_held(kin, tols, F, h)
             total += r.iterations
@@ -131,30 +131,20 @@ class ForceControlSearch:
         return np.diag(np.maximum(np.diag(J), k_min))
 
     def _guide_box(self, kin: Kinematics):
-        """The bounds of the outer trials (a callable: trial x -> (lo, hi) in (t_y mm, psi rad)).
+        """The bounds of the outer trials: a callable, trial x -> (lo, hi) in (t_y mm, psi rad).
 
-        Unbounded while the trials stay within ``GUIDE_BOUND`` of the committed (t_y, psi); the first trial
-        beyond it solves the fast path's (sub)step (``RigidGuide.solve``, from the committed pose:
-        ``fc_reference``), and from then on every trial is kept within ``GUIDE_BOUND`` of that solution. (Lazily:
-        the guide costs 1-30 s per swing frame on the coarse AMK, and stance frames move less than the bound.)
+        The fast path's solution of the (sub)step (``RigidGuide.solve`` from the committed pose: ``fc_reference``)
+        plus and minus ``GUIDE_BOUND``; unbounded when there is no guide or its solve failed.
         """
-        bound = np.array([GUIDE_BOUND[0], np.radians(GUIDE_BOUND[1])])
-        x0 = np.array([self.par[3], self.par[4]], float)  # committed (t_y, psi): c_par[3], c_par[4]
-        state = {"box": None}
-        self.fc_reference = None
-
-        def box(x_trial):
-            if state["box"] is None and np.any(np.abs(np.asarray(x_trial) - x0) > bound):
-                ref = None if self.guide is None else self.guide.solve(self.kin, kin, self.restraint)
-                self.fc_reference = ref
-                if ref is None:
-                    state["box"] = (np.full(2, -np.inf), np.full(2, np.inf))
-                else:
-                    x_ref = RigidGuide.femur_unknowns(ref)
-                    state["box"] = (x_ref - bound, x_ref + bound)
-            return state["box"] or (np.full(2, -np.inf), np.full(2, np.inf))
-
-        return box
+        ref = None if self.guide is None else self.guide.solve(self.kin, kin, self.restraint)
+        self.fc_reference = ref
+        if ref is None:
+            lo, hi = np.full(2, -np.inf), np.full(2, np.inf)
+        else:
+            bound = np.array([GUIDE_BOUND[0], np.radians(GUIDE_BOUND[1])])
+            x_ref = RigidGuide.femur_unknowns(ref)
+            lo, hi = x_ref - bound, x_ref + bound
+        return lambda x_trial: (lo, hi)
 
     @staticmethod
     def _outer_step(J, g_h: np.ndarray, rho: float, x: np.ndarray, box):

@@ -22,7 +22,7 @@ from tkrwear_cli.fem.knee.kinematics import Kinematics
 
 #: the pressure-overclosure law of the guide for every deformable insert material (**assumption**: the J2
 #: UHMWPE law of the fast path; only a start and a bound, the deformable equilibrium is solved exactly)
-GUIDE_LAW = "rigid_j2rb"
+GUIDE_LAW = "rigid_linear_ef"
 #: largest departure of the deformable AP (mm) / IE (deg) solution from the guide's (**assumption**: 4x / 3x the
 #: largest measured on the J2 12-frame ISO 14243-1 cycle, 0.37 mm / 1.0 deg, docs/knee_gait.md); the outer search
 #: keeps its trials within it, so a (sub)step whose root lies beyond it is cut back instead of landing on a far
