@@ -169,6 +169,7 @@ def _control_meta(cfg, rows: list[dict]) -> dict:
     ``control``, AP / IE ranges of the last cycle; under force control the restraint and the largest residuals."""
     from dataclasses import asdict
 
+    from tkrwear_cli.fem.knee.rigid_guide import GUIDE_BOUND
     from tkrwear_cli.loading.cycle import control_of, gait_restraint
 
     ap = [r["ap_displacement_mm"] for r in rows]
@@ -179,12 +180,12 @@ def _control_meta(cfg, rows: list[dict]) -> dict:
     return {**meta, "restraint": asdict(gait_restraint(cfg.gait)),
             "max_ap_force_residual_n": max(abs(r["ap_force_residual_n"]) for r in rows),
             "max_ie_torque_residual_nmm": max(abs(r["ie_torque_residual_nmm"]) for r in rows),
-            "force_control_note": "AP displacement and IE rotation of the femur found per frame as unknowns of the "
-                                  "bordered Newton: applied AP force and IE torque + soft-tissue restraint + articular "
-                                  "contact (friction included) = 0 on the tray (docs/knee_gait.md); the restraint values "
-                                  "are assumptions (docs/loading.md); experimental on the deformable gait: the swing frames "
-                                  "are slow or do not converge and coarse frame steps can land on a far branch "
-                                  "(docs/knee_gait.md)"}
+            "force_control_note": "AP displacement and IE rotation of the femur found per frame by equilibrium (an outer "
+                                  "search around the bordered Newton): applied AP force and IE torque + soft-tissue "
+                                  "restraint + articular contact (friction included) = 0 on the tray (docs/knee_gait.md); "
+                                  "the restraint values are assumptions (docs/loading.md); each (sub)step's search starts "
+                                  f"at and stays within {GUIDE_BOUND[0]:g} mm / {GUIDE_BOUND[1]:g} deg of the rigid-body "
+                                  "fast path's solution (docs/knee_gait.md)"}
 
 
 def write_gait_state(folder: Path, chain: dict, ranks: int = 1) -> Path | None:

@@ -206,10 +206,15 @@ def _knee_stage_rank0(run_dir, man, cfg, overrides, progress, ck, ranks: int) ->
     with building(run_dir, "simulate") as tmp:
         t0 = time.perf_counter()
         progress(f"simulate: knee '{cfg.name}', {cfg.material.name}, {cfg.gait.n_frames} frames of {cfg.gait.waveform}")
-        if not cfg.material.is_rigid and cfg.gait.waveform == "iso14243_1":
-            progress("simulate: note: force control on the deformable gait is experimental (swing frames slow or not "
-                     "converging, a far branch possible at coarse frame steps: docs/knee_gait.md); the rigid-body fast "
-                     "path is the verified one")
+        from tkrwear_cli.loading.cycle import control_of
+
+        if not cfg.material.is_rigid and control_of(cfg.gait) == "force":
+            from tkrwear_cli.fem.knee.rigid_guide import GUIDE_BOUND
+
+            progress("simulate: note: force control on the deformable gait: AP and IE per (sub)step by a secant search "
+                     f"started at and kept within {GUIDE_BOUND[0]:g} mm / {GUIDE_BOUND[1]:g} deg of the rigid-body fast "
+                     "path's solution (docs/knee_gait.md, \"Force control\"); the restraint values are assumptions "
+                     "(docs/loading.md)")
         chain = {}
         try:
             fields, frames, meta = knee_fields(cfg, run_dir / "mesh" / MESH_FILE, progress=progress, checkpoint=ck,

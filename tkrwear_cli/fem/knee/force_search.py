@@ -43,18 +43,23 @@ class ForceControlSearch:
 
         Each outer evaluation solves the other equations with x = (t_y, psi) held (``_solve_held``: the
         displacement-controlled problem, robust) and gives the balance residual g(x) = (G4 - g4, G5 - g5).
-        The outer iteration is a secant (Broyden) Newton with a trust region: the Jacobian J starts as the
+        Start and bound: the rigid-body fast path's solution of the same (sub)step (``RigidGuide.solve``,
+        ``fc_reference``) is the start, and every trial is kept within ``GUIDE_BOUND`` of it
+        (:meth:`_guide_box`); a root beyond it stops the search (the (sub)step is cut back), so a coarse frame
+        step cannot land on a far branch of the equilibrium. Without a guide solution: the predictor's start,
+        unbounded. The outer iteration is a secant (Broyden) Newton with a trust region: J starts as the
         exact reduced derivative dG_h/dp_h along the equilibrium path at the first point
         (``BorderedNewton.reduced_sensitivity``: exact B, C, D and the restraint slope) and takes a Broyden
-        update (:func:`broyden_update`) from every converged evaluation, accepted or not; the step
-        -J^-1 g is scaled to at most rho ``FC_MAX_STEP``. A trial is accepted when it decreases
-        sum_h g_h^2 / tol_h^2; accepted steps move (u, free unknowns) by the tangent predictor
-        (``add_sensitivity_step``) and double rho (at most 1); a rejected trial restores the last accepted point
-        and halves rho below its step. Why: the regularised Coulomb friction makes g nearly piecewise linear with
-        steep stick segments, and the exact tangent of a sliding state is 10-20 times softer than the secant
-        through the root (measured: J2 insert, 168 N swing frame at 83 % of the 12-frame cycle, coarse AMK), so
-        Newton steps on the exact tangent overshot and halving along them stalled ("halved 4 times without
-        decrease" after 4 cut-backs); the secant learns the stick stiffness from the rejected trial.
+        update (:func:`broyden_update`) from every converged evaluation, accepted or not; a non-restoring J is
+        replaced by :meth:`_restoring`; the step -J^-1 g is scaled to at most rho ``FC_MAX_STEP``. A trial is
+        accepted when it decreases sum_h g_h^2 / tol_h^2; accepted steps move (u, free unknowns) by the
+        tangent predictor (``add_sensitivity_step``) and double rho (at most 1); a rejected trial restores
+        the last accepted point and halves rho below its step. Why: the regularised Coulomb friction makes g
+        nearly piecewise linear with steep stick segments, and the exact tangent of a sliding state is 10-20
+        times softer than the secant through the root (measured: J2 insert, 168 N swing frame at 83 % of the
+        12-frame cycle, coarse AMK), so Newton steps on the exact tangent overshot and halving along them
+        stalled ("halved 4 times without decrease" after 4 cut-backs); the secant learns the stick stiffness
+        from the rejected trial.
         """
         sol = self.solver
         h = [self.idx.index(3), self.idx.index(4)]
