@@ -44,33 +44,34 @@ class RigidGuide:
         x_load = cfg.gait.axial_offset_medial_fraction * cfg.tray.tray_ml_width_mm
         self.model = KneeRigidModel(cfg, surf, make_pressure_model(GUIDE_LAW), x_load)
         self.mu, self.eps = float(cfg.contact.friction_coefficient), float(cfg.contact.slip_regularisation_mm)
-        self._last = FemurPose()  #: the last solved rigid pose (its dz, vv start the next solve)
         self._cache: dict = {}
         self.solves = 0  #: rigid frame solves so far
         self.failures = 0  #: (sub)steps without a guide (the fast path's solve failed)
 
     def solve(self, start: Kinematics, goal: Kinematics, restraint) -> tuple[float, float] | None:
         """(AP mm, IE deg) of the fast path at ``goal``'s flexion and loads after the pose of ``start``
-        (its flexion, solved AP and IE: the friction history) with ``restraint``, or None when the fast path
-        does not converge."""
+        (its flexion, solved AP and IE and axial load: the friction history) with ``restraint``, or None when the
+        fast path does not converge (:meth:`ForceControl.solve_frame
+        <tkrwear_cli.contact.knee_force.ForceControl.solve_frame>` on a one-frame waveform)."""
         key = (*(round(float(v), 12) for v in (*vars(start).values(), *vars(goal).values())), restraint)
         if key in self._cache:
             return self._cache[key]
         ch = {"flexion_deg": np.array([goal.flexion_deg]), "axial_force_n": np.array([goal.axial_force_n]),
               "ap_force_n": np.array([goal.ap_force_n]), "ie_torque_nmm": np.array([goal.ie_torque_nmm])}
         fc = ForceControl(self.model, SimpleNamespace(channels=ch), restraint, self.mu, self.eps)
-        prev = FemurPose(start.flexion_deg, start.ap_displacement_mm, start.ie_rotation_deg,
-                         self._last.dz_mm, self._last.vv_rad)
-        guess = FemurPose(goal.flexion_deg, start.ap_displacement_mm, start.ie_rotation_deg,
-                          self._last.dz_mm, self._last.vv_rad)
+        # the previous pose: the start's AP / IE / flexion with the rigid femur's own (dz, vv) equilibrium at the start's
+        # axial load (from 0): the guide is a function of (start, goal, restraint) alone, so a resumed run and every
+        # MPI rank get the same one
         self.solves += 1
         try:
+            prev, _ = self.model.solve_frame(FemurPose(start.flexion_deg, start.ap_displacement_mm,
+                                                       start.ie_rotation_deg), start.axial_force_n)
+            guess = FemurPose(goal.flexion_deg, start.ap_displacement_mm, start.ie_rotation_deg, prev.dz_mm, prev.vv_rad)
             pose, _, _ = fc.solve_frame(0, prev, guess)
         except ConvergenceError:
             self.failures += 1
             out = None
         else:
-            self._last = pose
             out = (float(pose.ap_mm), float(pose.ie_deg))
         self._cache[key] = out
         return out
