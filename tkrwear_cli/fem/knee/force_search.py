@@ -55,7 +55,7 @@ class ForceControlSearch:
         accepted when it decreases sum_h g_h^2 / tol_h^2; accepted steps move (u, free unknowns) by the
         tangent predictor (``add_sensitivity_step``) and double rho (at most 1); a rejected trial restores
         the last accepted point and halves rho below its step. Why: the regularised Coulomb friction makes g
-        nearly piecewise linear with steep stick segments, and the exact tangent of a sliding state is 10-20
+        nearly piecewise linear with steep stick segments, and the exact tangent of a sliding state was 9-20
         times softer than the secant through the root (measured: J2 insert, 168 N swing frame at 83 % of the
         12-frame cycle, coarse AMK), so Newton steps on the exact tangent overshot and halving along them
         stalled ("halved 4 times without decrease" after 4 cut-backs); the secant learns the stick stiffness
