@@ -140,3 +140,40 @@ def test_a_root_beyond_the_guide_bound_is_refused():
     res = m._solve_force(None, TOLS, F)
     assert not res.converged and "guide's bound" in res.reason
     assert m.x()[0] <= 1.0 + GUIDE_BOUND[0] + 1e-12
+
+
+def test_rigid_guide_balances_the_fast_paths_equations_and_is_a_pure_function(tmp_path_factory):
+    """RigidGuide.solve (the fast path's ForceControl on a one-frame waveform, rigid_linear_ef) from the 50 % pose of
+    the 12-frame ISO 14243-1 cycle to the 58.3 % loads: the returned (AP, IE) balance R_AP and R_IE of the fast path
+    (ForceControl.residual at that pose, the femur's (dz, vv) re-solved) within the fast path's own tolerance, and a second guide asked after another (sub)step returns the same values bit for bit
+    (no state: a resumed run and every MPI rank get the same guide)."""
+    from conftest import amk_config, insert_mesh
+    from tkrwear_cli.contact.knee_force import KINEMATIC_TOL, STIFFNESS_CAP, ForceControl
+    from tkrwear_cli.contact.rigid_pose import FemurPose
+    from tkrwear_cli.fem.knee.kinematics import Kinematics
+    from tkrwear_cli.fem.knee.rigid_guide import RigidGuide
+
+    cfg = amk_config(mesh={"size_contact_mm": 2.5}, gait={"waveform": "iso14243_1"})
+    mesh = insert_mesh(tmp_path_factory, cfg)
+    r = RESTRAINTS["iso14243_1_2009"]
+    start = Kinematics(9.0, 1697.6, -2.107, 5.071, -249.5, 3879.0)
+    goal = Kinematics(30.41, 372.0, 0.0, 0.0, -63.1, 801.4)
+    g1, g2 = RigidGuide(cfg, mesh), RigidGuide(cfg, mesh)
+    ap, ie = g1.solve(start, goal, r)
+    assert g2.solve(goal, Kinematics(54.5, 167.6, 0.0, 0.0), r) is not None  # another (sub)step first
+    assert g2.solve(start, goal, r) == (ap, ie)
+    m = g1.model
+    prev, _ = m.solve_frame(FemurPose(start.flexion_deg, start.ap_displacement_mm, start.ie_rotation_deg),
+                            start.axial_force_n)
+    pose, st = m.solve_frame(FemurPose(goal.flexion_deg, ap, ie, prev.dz_mm, prev.vv_rad), goal.axial_force_n)
+    ch = {"flexion_deg": np.array([goal.flexion_deg]), "axial_force_n": np.array([goal.axial_force_n]),
+          "ap_force_n": np.array([goal.ap_force_n]), "ie_torque_nmm": np.array([goal.ie_torque_nmm])}
+    fc = ForceControl(m, SimpleNamespace(channels=ch), r, cfg.contact.friction_coefficient,
+                      cfg.contact.slip_regularisation_mm)
+    res = fc.residual(0, prev, pose, st)
+    # the fast path's tolerance: KINEMATIC_TOL (0.005 mm, 0.01 deg) of motion at its chord stiffness, at most the
+    # restraint's plus STIFFNESS_CAP per N of load (measured 0.137 N, 1.70 N mm)
+    bound = KINEMATIC_TOL * (np.array([r.ap_stiffness_n_per_mm, r.ie_stiffness_nmm_per_deg])
+                             + STIFFNESS_CAP * goal.axial_force_n)
+    assert np.all(np.abs(res) <= bound), (res, bound)
+    assert -2.0 < ap < -1.0 and 2.5 < ie < 4.5  # the fast path's 58.3 % frame: AP -1.46 mm, IE +3.38 deg (rigid_j2rb)
