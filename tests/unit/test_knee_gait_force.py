@@ -179,3 +179,30 @@ def test_warm_start_carries_the_femur_ap_and_ie(mesh, force_run, tmp_path):
     assert a2.ap_displacement_mm < b1.ap_displacement_mm < a1.ap_displacement_mm - 0.1
     assert b2.ap_displacement_mm == pytest.approx(a2.ap_displacement_mm, abs=0.01)
     assert b2.ie_rotation_deg == pytest.approx(a2.ie_rotation_deg, abs=0.05)
+
+
+def test_force_controlled_run_resumes_from_its_checkpoint(mesh, force_run, tmp_path):
+    """A force-controlled run stopped after frame 1 (the checkpoint is saved before the progress callback,
+    which raises here as a kill would) continues at frame 2 and ends where the run that never stopped
+    ends: the femur's AP / IE unknowns and the fast-path guide are part of the resumed state."""
+    from tkrwear_cli.fem.knee import GaitCheckpoint
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_first(rec):
+        if rec.frame == 1:
+            raise Stop
+
+    ck = GaitCheckpoint(tmp_path / "ck", key="force")
+    with pytest.raises(Stop):
+        run_knee_gait(_cfg(), mesh, frames=FORCE_FRAMES, cycles=1, checkpoint=ck, progress=stop_after_first)
+    resumed = run_knee_gait(_cfg(), mesh, frames=FORCE_FRAMES, cycles=1, checkpoint=ck)
+    assert resumed.error is None, resumed.error
+    assert resumed.resumed_from == {"cycle": 1, "frame": 2}
+    straight = force_run[1]
+    assert [r.frame for r in resumed.records] == [1, 2]
+    for a, b in zip(resumed.records, straight.records):
+        assert a.ap_displacement_mm == pytest.approx(b.ap_displacement_mm, rel=1e-9, abs=1e-12)
+        assert a.ie_rotation_deg == pytest.approx(b.ie_rotation_deg, rel=1e-9, abs=1e-12)
+        assert a.depth_medial_mm == pytest.approx(b.depth_medial_mm, rel=1e-9)
