@@ -120,6 +120,11 @@ def test_mindlin_formulas_reduce_to_their_limits():
     ({"friction_law": "return_map", "slip_regularisation_mm": 2e-3},
      "contact.slip_regularisation_mm: given, but contact.friction_law = 'return_map' does not use it"),
     ({"friction_law": "return_map", "uzawa_tol_mm": 1e-4}, "uzawa_tol_mm: given"),
+    ({"friction_law": "return_map", "uzawa_relaxation": 1.5}, "uzawa_relaxation: given, but contact.friction_law = "
+     "'return_map' without uzawa_iterations does not use it"),
+    ({"friction_law": "regularised", "uzawa_predictor": "secant"}, "uzawa_predictor: given"),
+    ({"friction_law": "return_map", "uzawa_iterations": 3, "uzawa_predictor": "secant"},
+     "contact.uzawa_predictor: given, but contact.friction_law = 'return_map' does not use it"),
     ({"friction_law": "return_map", "friction_coefficient": 0.3}, "needs mesh.degree = 1"),
 ])
 def test_benchmark_config_refuses_settings_the_chosen_law_ignores(contact, needle):

@@ -99,9 +99,12 @@ class FrictionLawFields(Section):
     its default (a dump / validate round trip keeps the defaults).
     """
 
-    #: keys each law ignores, beyond ``uzawa_tol_mm`` without Uzawa updates (the section's own keys)
-    LAW_IGNORES: ClassVar[dict] = {"regularised": ("tangential_stiffness_factor", "uzawa_iterations", "uzawa_tol_mm"),
+    #: keys each law ignores, beyond ``UZAWA_KEYS`` without Uzawa updates (the section's own keys)
+    LAW_IGNORES: ClassVar[dict] = {"regularised": ("tangential_stiffness_factor", "uzawa_iterations", "uzawa_tol_mm",
+                                                   "uzawa_relaxation", "uzawa_predictor"),
                                    "return_map": ("slip_regularisation_mm",)}
+    #: the keys read only with uzawa_iterations > 0
+    UZAWA_KEYS: ClassVar[tuple] = ("uzawa_tol_mm", "uzawa_relaxation", "uzawa_predictor")
     friction_law: Literal["regularised", "return_map"] = Field(
         "regularised", description="regularised: Coulomb smoothed over slip_regularisation_mm (stuck nodes creep); "
         "return_map: tangential penalty with radial return and the committed traction as state (exact stick; "
@@ -114,6 +117,12 @@ class FrictionLawFields(Section):
         "(sub)step, removing the elastic stick motion |t_T| / k_t; 0: plain return map")
     uzawa_tol_mm: float = Field(1e-5, gt=0, le=1e-2, description="return_map with uzawa_iterations > 0: stop when "
                                 "the multiplier change / k_t (the stuck nodes' remaining motion) is below this")
+    uzawa_relaxation: float = Field(1.0, gt=0, lt=2, description="return_map with uzawa_iterations > 0: the "
+                                    "multiplier update lambda += rho (t_T - lambda), rho this factor (1: plain "
+                                    "Uzawa; the fixed point does not depend on it; fem/friction_state.py)")
+    uzawa_predictor: Literal["none", "secant"] = Field(
+        "none", description="return_map with uzawa_iterations > 0: a step's first multiplier, the committed "
+        "traction (none) or its secant over the last two committed steps (secant; knee only)")
 
     def check_law_keys(self, rigid_material: str | None = None) -> None:
         """Raise ``ValueError`` naming a key given with a non-default value that ``friction_law`` ignores, or
@@ -123,17 +132,18 @@ class FrictionLawFields(Section):
                              f"{rigid_material!r}) has only the regularised law; expected 'regularised'")
         unused = self.LAW_IGNORES[self.friction_law]
         if self.friction_law == "return_map" and self.uzawa_iterations == 0:
-            unused = (*unused, "uzawa_tol_mm")
+            unused = (*unused, *self.UZAWA_KEYS)
         for key in unused:
             if getattr(self, key) != type(self).model_fields[key].default:
-                why = " without uzawa_iterations" if key == "uzawa_tol_mm" and self.friction_law != "regularised" else ""
+                why = " without uzawa_iterations" if key in self.UZAWA_KEYS and self.friction_law != "regularised" \
+                    else ""
                 raise ValueError(f"contact.{key}: given, but contact.friction_law = {self.friction_law!r}{why} "
                                  "does not use it")
 
 
 class ContactSection(FrictionLawFields):
     LAW_IGNORES: ClassVar[dict] = {**FrictionLawFields.LAW_IGNORES,
-                                   "return_map": ("slip_regularisation_mm", "quadrature_degree")}
+                                   "return_map": ("slip_regularisation_mm", "quadrature_degree", "uzawa_predictor")}
     method: Literal["penalty"] = "penalty"
     RENAMED = {"penalty_factor": "penalty_stiffness_factor"}
     penalty_stiffness_factor: float = Field(30.0, gt=0, le=1e4, description="penalty stiffness k_n = factor * E / "

@@ -4,9 +4,11 @@ A law of :mod:`tkrwear_cli.contact.friction` with ``has_state`` (the return map)
 committed tangential traction t_old (MPa) of its contact surface. :class:`FrictionState` holds it
 as a P1 vector Function ``t_old`` on the cells next to the surface's facets; the forms use it in
 UFL, :meth:`commit` sets it to the converged step's t_T (the same UFL expression interpolated at
-the vertices), :meth:`augment` does the same without committing (the Uzawa multiplier update
-of an augmented-Lagrangian step), :meth:`revert` restores the committed value on a cut-back, and
-``array`` / ``load`` carry it through checkpoints.
+the vertices), :meth:`augment` moves it towards that t_T without committing (the Uzawa multiplier
+update of an augmented-Lagrangian step, over-relaxed by a factor rho), :meth:`predict` starts a
+step's multiplier from the secant of the last two committed tractions (warm start),
+:meth:`revert` restores the committed value on a cut-back, and ``array`` / ``load`` carry it
+through checkpoints.
 
 Exactness (labelled): with vertex quadrature on the contact facets and P1 displacements the
 integrand is evaluated at the vertices, where a P1 Function equals its nodal value, so the
@@ -46,6 +48,9 @@ class FrictionState:
         self.t_old = fem.Function(V1, name=name)
         self._tmp = fem.Function(V1)
         self._committed = np.zeros_like(self.t_old.x.array)
+        #: the committed traction before the last commit and that commit's step length (frames): the secant
+        self._committed_prev = np.zeros_like(self.t_old.x.array)
+        self._last_step = None
         self._expr = None
 
     def bind(self, tangential_traction_ufl) -> None:
@@ -62,27 +67,47 @@ class FrictionState:
         self._tmp.interpolate(self._expr, cells0=self.cells)
         self._tmp.x.scatter_forward()
 
-    def augment(self) -> float:
-        """Uzawa update of the multiplier: t_old <- t_T of the current state, not committed.
+    def augment(self, relaxation: float = 1.0) -> float:
+        """Uzawa update of the multiplier lambda = t_old, not committed:
+        ``lambda <- lambda + rho (t_T - lambda)`` with rho = ``relaxation`` (1: lambda <- t_T).
 
-        Returns max |Delta t| (MPa) over the mesh (all ranks): divided by k_t it is the largest
-        motion (mm) a stuck node still has in the current solve (0 at the fixed point, where
-        t_T = t_old - k_t ds_T gives ds_T = 0 for every stuck node).
+        Returns max |t_T - lambda| (MPa) over the mesh (all ranks) before the update: divided by
+        k_t it is the largest motion (mm) a stuck node still has in the current solve (0 at the
+        fixed point, where t_T = lambda - k_t ds_T gives ds_T = 0 for every stuck node; the fixed
+        point does not depend on rho). Over-relaxation (labelled): for one stuck node held by a
+        structural stiffness K the error contracts by ``|1 - rho k_t / (K + k_t)|`` per update,
+        below 1 for every K > 0 when rho < 2 (rho = 1: K / (K + k_t)).
         """
         self._evaluate()
         d = self._tmp.x.array - self.t_old.x.array
         local = float(np.max(np.abs(d), initial=0.0))
         self._prev = self.t_old.x.array.copy()
-        self.t_old.x.array[:] = self._tmp.x.array
+        self.t_old.x.array[:] += float(relaxation) * d
         return self.V1.mesh.comm.allreduce(local, op=MPI.MAX)
+
+    def predict(self, step_len: float) -> None:
+        """Warm start of a step's multiplier: lambda = t_c + (step_len / s_last) (t_c - t_c,prev).
+
+        t_c, t_c,prev (MPa) the last two committed tractions and s_last (frames) the length of the
+        last committed step; no secant before two commits with a length (lambda = t_c). Only the
+        Uzawa loop's initial value: its fixed point does not depend on it.
+        """
+        self.t_old.x.array[:] = self._committed
+        if self._last_step:
+            self.t_old.x.array[:] += (float(step_len) / self._last_step) * (self._committed - self._committed_prev)
 
     def undo_augment(self) -> None:
         """Back to the multiplier before the last :meth:`augment` (the one the current state solved with)."""
         self.t_old.x.array[:] = self._prev
 
-    def commit(self) -> None:
-        """t_old <- t_T of the current (converged) state at the surface's vertices; committed."""
+    def commit(self, step_len: float | None = None) -> None:
+        """t_old <- t_T of the current (converged) state at the surface's vertices; committed.
+
+        ``step_len`` (frames) of the committed step feeds :meth:`predict`; None: no secant next.
+        """
         self._evaluate()
+        self._committed_prev[:] = self._committed
+        self._last_step = None if not step_len else float(step_len)
         self.t_old.x.array[:] = self._tmp.x.array
         self._committed[:] = self._tmp.x.array
 
@@ -94,6 +119,8 @@ class FrictionState:
         """No committed traction (the unloaded start)."""
         self.t_old.x.array[:] = 0.0
         self._committed[:] = 0.0
+        self._committed_prev[:] = 0.0
+        self._last_step = None
 
     @property
     def array(self) -> np.ndarray:
@@ -106,3 +133,4 @@ class FrictionState:
             raise ValueError("checkpoint: the friction state does not match this model's partition")
         self.t_old.x.array[:] = values
         self._committed[:] = values
+        self._last_step = None  # the secant's previous traction is not in a checkpoint

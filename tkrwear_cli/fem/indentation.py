@@ -322,7 +322,7 @@ def _augment(model, load, slide, d, r_eff, mat):
     n_newton = n_force = 0
     res = float("nan")
     for k in range(c.uzawa_iterations):
-        res = model.friction.augment() / k_t
+        res = model.friction.augment(c.uzawa_relaxation) / k_t
         if res <= c.uzawa_tol_mm:
             model.friction.undo_augment()  # the converged state solved with the previous multiplier
             return True, d, n_newton, n_force, k + 1, res

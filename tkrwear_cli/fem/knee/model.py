@@ -110,6 +110,8 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
 
         self.friction_states = self._friction_states(ft)
         self.last_stick_residual_mm = float("nan")  #: the Uzawa loop's last remaining stick motion (mm)
+        #: Uzawa loop counters over the model's life: (sub)steps that entered it, multiplier updates (re-solves)
+        self.uzawa_counts = {"steps": 0, "updates": 0}
         forms = build_forms(self, ft)  # binds friction_states
         self._fz_forms, self._tray_fz, self.tray_by_tag = forms.fz_forms, forms.tray_fz, forms.tray_by_tag
         self._tray_loads = forms.tray_loads
@@ -235,7 +237,7 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
             self.par_prev = list(self.par)
             self._step_len = float(step_len)
         for st in self.friction_states.values():  # before u_old moves: t_T of the increment since the last commit
-            st.commit()
+            st.commit(step_len)
         self.u_old.x.array[:] = self.u.x.array
         self.qm.commit()
         self.par = [float(c.value) for c in self.c_par]
@@ -327,20 +329,23 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
     def _uzawa(self, kin: Kinematics, ramp, step_len, res):
         """Augmented-Lagrangian loop of the return map on a converged (sub)step (``contact.uzawa_iterations``).
 
-        Updates every contact tag's stick traction to the converged t_T and re-solves until the
-        stuck nodes' remaining motion max |Delta t| / k_t (mm) is below ``contact.uzawa_tol_mm``.
+        Moves every contact tag's stick traction towards the converged t_T (over-relaxed by
+        ``contact.uzawa_relaxation``) and re-solves until the stuck nodes' remaining motion
+        max |t_T - lambda| / k_t (mm) is below ``contact.uzawa_tol_mm``.
         Returns (last result, Newton iterations of the re-solves); a failed re-solve is returned
         for the caller's cut-back (``revert`` restores the committed traction).
         """
         c = self.cfg.contact
         n_it = 0
+        self.uzawa_counts["steps"] += 1
         for _ in range(c.uzawa_iterations):
-            change = max(st.augment() for st in self.friction_states.values()) / self.k_t
+            change = max(st.augment(c.uzawa_relaxation) for st in self.friction_states.values()) / self.k_t
             self.last_stick_residual_mm = change
             if change <= c.uzawa_tol_mm:
                 for st in self.friction_states.values():
                     st.undo_augment()  # the converged state solved with the previous multiplier
                 return res, n_it
+            self.uzawa_counts["updates"] += 1
             res = self.solve(kin, ramp, step_len, predict=False)
             n_it += res.iterations
             if not res.converged:
@@ -361,6 +366,10 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         while done < 1.0 - 1e-12:
             goal = min(1.0, done + frac)
             sub = start.lerp(target, goal)
+            if self.friction_states and self.cfg.contact.uzawa_iterations and \
+                    self.cfg.contact.uzawa_predictor == "secant":
+                for st in self.friction_states.values():
+                    st.predict(goal - done)
             res = self.solve(sub, ramp, step_len=goal - done)
             n_it += res.iterations
             if res.converged and self.friction_states and self.cfg.contact.uzawa_iterations:
