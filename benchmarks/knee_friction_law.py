@@ -6,8 +6,8 @@ cycle 2 here: measured). A backside node "sticks" in a frame when it is in conta
 and its return-map traction is below mu p; its creep is its slip length (docs/fields.md) summed
 over the frames it sticks in, under each law on the same node-frames. ``kt_factor`` arguments:
 the return map's k_t / k_n, ``0.1:10`` with 10 Uzawa updates per (sub)step,
-``0.1:10:1.6:secant:2e-5`` also with the update's over-relaxation, the multiplier's warm start and
-the Uzawa tolerance (mm) (default 0.1 and 1.0; 1.0 did not converge at frame 22 here).
+``0.1:10:1.6:secant:2e-5:in_newton`` also with the update's over-relaxation, the multiplier's warm
+start, the Uzawa tolerance (mm) and where the multiplier is updated (default 0.1 and 1.0; 1.0 did not converge at frame 22 here).
 
 Writes benchmarks/out/knee_friction_law.{csv,md}. Run:
     cd benchmarks && PYTHONPATH=.. ../.venv/bin/python knee_friction_law.py [kt_factor ...]
@@ -90,21 +90,24 @@ def stuck_metrics(b, b_reg, k_t, mu=0.5):
 
 def _opts_cols(opts):
     o = opts or {}
-    return {"relaxation": o.get("uzawa_relaxation", 1.0), "predictor": o.get("uzawa_predictor", "none"),
-            "uzawa_tol_um": 1e3 * o.get("uzawa_tol_mm", 1e-5)}
+    return {"relaxation": o.get("uzawa_relaxation", 1.0),
+            "uzawa_tol_um": 1e3 * o.get("uzawa_tol_mm", 1e-5), "update": o.get("uzawa_update", "resolve")}
 
 
 def parse_case(arg: str):
-    """``kt_factor[:uzawa[:relaxation[:predictor[:tol_mm]]]]`` -> (kt_factor, uzawa, contact options)."""
+    """``kt_factor[:uzawa[:relaxation[:predictor[:tol_mm[:update]]]]]`` -> (kt_factor, uzawa, contact options)."""
     parts = str(arg).split(":")
     ktf, uz = float(parts[0]), int(parts[1]) if len(parts) > 1 and parts[1] else 0
     opts = {}
     if len(parts) > 2 and parts[2]:
         opts["uzawa_relaxation"] = float(parts[2])
     if len(parts) > 3 and parts[3]:
-        opts["uzawa_predictor"] = parts[3]
+        raise SystemExit(f"{arg}: the fourth field (the secant warm start of the multiplier) was removed: "
+                         "it did not win (benchmarks/out/knee_friction_law.md); leave it empty")
     if len(parts) > 4 and parts[4]:
         opts["uzawa_tol_mm"] = float(parts[4])
+    if len(parts) > 5 and parts[5]:
+        opts["uzawa_update"] = parts[5]
     return ktf, uz, opts
 
 

@@ -11,8 +11,13 @@ Assumptions, in every row: the AMK dimensions (docs/geometry.md), the ISO wavefo
 of the cycle (docs/loading.md), and the lock clearances, which no source gives for the AMK: the
 sweep shows what clearance the measured micromotion would imply; it is not a measurement.
 
-Writes benchmarks/out/knee_micromotion.{csv,md,png}. Usage:
-``python knee_micromotion.py [SIZE_CONTACT_MM]`` (default 2.5 mm; the seed's mesh is 0.889 mm).
+Friction law (``--law``, a column of the table): ``regularised`` (the default law, writes
+knee_micromotion.{csv,md,png}) or ``exact_stick`` (the return map with its Uzawa loop, the
+settings of :data:`LAWS`; writes knee_micromotion_exact_stick.{csv,md,png} and
+knee_micromotion_law_change.md, the change of every row against knee_micromotion.csv).
+
+Usage: ``python knee_micromotion.py [SIZE_CONTACT_MM] [--law regularised|exact_stick]``
+(default 2.5 mm; the seed's mesh is 0.889 mm).
 """
 
 from __future__ import annotations
@@ -21,7 +26,15 @@ import csv
 import sys
 import time
 
-from _common import OUT, ROOT, RUNS, machine_note, write_tables
+from _common import OUT, ROOT, RUNS, machine_note, option, write_tables
+
+#: the friction laws of ``--law``: the contact settings each one adds (benchmarks/out/knee_friction_law.md)
+LAWS = {"regularised": {},
+        "exact_stick": {"friction_law": "return_map", "tangential_stiffness_factor": 0.1, "uzawa_iterations": 10,
+                        "uzawa_tol_mm": 1e-4, "uzawa_update": "in_newton"}}
+#: the figures compared row by row between the laws (knee_micromotion_law_change.md)
+COMPARED = ("ap_max_medial_um", "ap_max_lateral_um", "ml_range_um", "ie_range_deg", "cumulative_peak_um",
+            "cumulative_mean_um", "newton_iterations", "wall_s")
 
 #: (material, tray finish, pin clearance mm, rail clearance mm[, femur ML: free (default) | fixed])
 CASES = [
@@ -42,7 +55,8 @@ CASES = [
 ]
 
 
-def run_case(material, finish, pin_c, rail_c, femur_ml="free", *, size_mm, design="amk_dovetail", lock=None):
+def run_case(material, finish, pin_c, rail_c, femur_ml="free", *, size_mm, design="amk_dovetail", lock=None,
+             law="regularised"):
     import dolfinx_solver  # noqa: F401
 
     from tkrwear_cli.config.design import load_design
@@ -55,7 +69,8 @@ def run_case(material, finish, pin_c, rail_c, femur_ml="free", *, size_mm, desig
     if d["lock"]["kind"] == "dovetail":
         d["lock"]["pin_clearance_mm"], d["lock"]["rail_clearance_mm"] = pin_c, rail_c
     d["lock"].update(lock or {})
-    cfg = KneeRunConfig.model_validate({**d, "material": {"name": material}, "contact": {"tray_finish": finish},
+    cfg = KneeRunConfig.model_validate({**d, "material": {"name": material},
+                                        "contact": {"tray_finish": finish, **LAWS[law]},
                                         "gait": {"femur_ml": femur_ml}})
     tag = "_".join(f"{k}{v}" for k, v in sorted((lock or {}).items()))
     msh = RUNS / f"micromotion_{design}_h{size_mm}_pin{pin_c}_rail{rail_c}{tag}.msh"
@@ -69,7 +84,7 @@ def run_case(material, finish, pin_c, rail_c, femur_ml="free", *, size_mm, desig
     c = res.cycles[-1]
     last = [r for r in res.records if r.cycle == c.cycle]
     tx = [r.ml_translation_mm for r in last]
-    return {"source": "tkrwear", "design": design, "interference_mm": cfg.lock.interference_mm, "material": material, "tray": finish, "femur_ml": femur_ml, "pin_clearance_mm": pin_c,
+    return {"source": "tkrwear", "friction_law": law, "design": design, "interference_mm": cfg.lock.interference_mm, "material": material, "tray": finish, "femur_ml": femur_ml, "pin_clearance_mm": pin_c,
             "rail_clearance_mm": rail_c, "ap_max_medial_um": c.ap_max_medial_um, "ap_max_lateral_um": c.ap_max_lateral_um,
             "ml_range_um": c.ml_range_um, "ie_range_deg": c.ie_range_deg,
             "cumulative_peak_um": c.peak_cumulative_um, "cumulative_mean_um": c.mean_cumulative_um,
@@ -129,8 +144,40 @@ def plot(rows, meas, path):
     plt.close(fig)
 
 
-def main(size_mm: float):
-    rows = [run_case(*c, size_mm=size_mm) for c in CASES]
+def law_change(rows, law):
+    """Rows of the change of :data:`COMPARED` from knee_micromotion.csv (regularised) to ``rows`` (``law``)."""
+    with open(OUT / "knee_micromotion.csv") as f:
+        old = [r for r in csv.DictReader(line for line in f if not line.startswith("#")) if r["source"] == "tkrwear"]
+    key = ("material", "tray", "femur_ml", "pin_clearance_mm", "rail_clearance_mm")
+    out = []
+    for r in rows:
+        o = next((o for o in old if all(str(o[k]) == str(r[k]) or _num(o[k]) == _num(r[k]) for k in key)), None)
+        if o is None:
+            continue
+        row = {k: r[k] for k in key}
+        for q in COMPARED:
+            a, b = float(o[q]), float(r[q])
+            row[f"{q}_regularised"], row[f"{q}_{law}"] = a, b
+            row[f"{q}_change_percent"] = 100 * (b - a) / a if a else float("nan")
+        out.append(row)
+    return out
+
+
+def _num(v):
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return v
+
+
+def main(size_mm: float, law: str = "regularised"):
+    rows = []
+    for c in CASES:  # the tables after every case: a run cut short keeps the rows it has
+        rows.append(run_case(*c, size_mm=size_mm, law=law))
+        write(rows, size_mm, law)
+
+
+def write(rows, size_mm: float, law: str):
     meas = measured_rows()
     table = [{k: v for k, v in r.items() if not k.startswith("series") and k != "percent"} for r in rows]
     for m in meas:
@@ -141,14 +188,27 @@ def main(size_mm: float):
                     "ml_range_um": m["ml_um"], "ie_range_deg": m["ie_deg"]})
         table.append(row)
     OUT.mkdir(parents=True, exist_ok=True)
-    plot(rows, meas, OUT / "knee_micromotion.png")
+    name = "knee_micromotion" if law == "regularised" else f"knee_micromotion_{law}"
+    plot(rows, meas, OUT / f"{name}.png")
     comments = [machine_note(), f"mesh size_contact_mm = {size_mm} (P1, {rows[0]['dofs']} DOFs)",
                 "assumptions: AMK dimensions (docs/geometry.md), ISO 14243-3 beyond 14 % (docs/loading.md), "
                 "lock clearances (not published for the AMK: a sweep, not a measurement)",
                 "measured: McNulty et al. via the seed (magnitude +- spread as printed); thesis rows: its Table 9, "
-                "for comparison only", "plot: knee_micromotion.png"]
-    write_tables("knee_micromotion", "Backside micromotion of the AMK (seed 3.3)", table, comments)
+                "for comparison only", f"plot: {name}.png",
+                f"friction law {law!r}: contact settings {LAWS[law] or 'the defaults'}"]
+    write_tables(name, f"Backside micromotion of the AMK (seed 3.3), friction law {law}", table, comments)
+    if law != "regularised":
+        write_tables("knee_micromotion_law_change", f"Backside micromotion: {law} against the regularised law",
+                     law_change(rows, law), [machine_note(), f"mesh size_contact_mm = {size_mm}",
+                                            f"regularised: knee_micromotion.csv; {law}: {name}.csv "
+                                            f"(contact settings {LAWS[law]})",
+                                            "change_percent = 100 (new - regularised) / regularised; wall_s on a "
+                                            "shared 2-core machine (noisy: compare newton_iterations)"])
 
 
 if __name__ == "__main__":
-    main(float(sys.argv[1]) if len(sys.argv) > 1 else 2.5)
+    argv = sys.argv[1:]
+    law = option(argv, "--law", "regularised")
+    if law not in LAWS:
+        raise SystemExit(f"--law {law!r}: expected one of {', '.join(LAWS)}")
+    main(float(argv[0]) if argv else 2.5, law)

@@ -122,9 +122,9 @@ def test_mindlin_formulas_reduce_to_their_limits():
     ({"friction_law": "return_map", "uzawa_tol_mm": 1e-4}, "uzawa_tol_mm: given"),
     ({"friction_law": "return_map", "uzawa_relaxation": 1.5}, "uzawa_relaxation: given, but contact.friction_law = "
      "'return_map' without uzawa_iterations does not use it"),
-    ({"friction_law": "regularised", "uzawa_predictor": "secant"}, "uzawa_predictor: given"),
-    ({"friction_law": "return_map", "uzawa_iterations": 3, "uzawa_predictor": "secant"},
-     "contact.uzawa_predictor: given, but contact.friction_law = 'return_map' does not use it"),
+    ({"friction_law": "regularised", "uzawa_update": "in_newton"}, "uzawa_update: given"),
+    ({"friction_law": "return_map", "uzawa_iterations": 3, "uzawa_update": "in_newton"},
+     "contact.uzawa_update: given, but contact.friction_law = 'return_map' does not use it"),
     ({"friction_law": "return_map", "friction_coefficient": 0.3}, "needs mesh.degree = 1"),
 ])
 def test_benchmark_config_refuses_settings_the_chosen_law_ignores(contact, needle):

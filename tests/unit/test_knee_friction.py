@@ -1,7 +1,10 @@
 """The knee gait with ``contact.friction_law = "return_map"`` (coarse P1 insert, grit-blasted Ti tray).
 
 The written backside traction is the committed state of the forms (NumPy twin = UFL twin), obeys
-Coulomb's cone with both stuck and sliding nodes, and the state goes through a checkpoint.
+Coulomb's cone with both stuck and sliding nodes, and the state goes through a checkpoint. The
+Uzawa loop (``contact.uzawa_iterations``) removes the plain return map's elastic stick motion
+|t_T| / k_t: its stuck backside nodes slip less than the loop's tolerance per step, where the plain
+return map's slip by micrometres (a bound the plain law fails).
 """
 
 import numpy as np
@@ -16,17 +19,25 @@ FRAMES = [(1, Kinematics(0.0, 800.0, 0.0, 0.0)), (2, Kinematics(0.0, 2000.0, 0.0
           (3, Kinematics(4.0, 2000.0, -1.0, -2.0))]
 
 
-def _cfg(law="return_map"):
+#: the Uzawa settings of the exact-stick check (benchmarks/out/knee_friction_law.md)
+UZAWA = {"uzawa_iterations": 10, "uzawa_tol_mm": 1e-4, "uzawa_update": "in_newton"}
+
+
+def _cfg(law="return_map", **contact):
     # k_t = 0.1 k_n: with k_t = k_n the bordered Newton did not converge on this tray at frame 3
     return amk_config(mesh={"size_contact_mm": 2.5}, material={"name": "j2"},
                       contact={"tray_finish": "ti_grit_blasted", "friction_law": law,
-                               "tangential_stiffness_factor": 0.1})
+                               "tangential_stiffness_factor": 0.1, **contact})
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
+def mesh(tmp_path_factory):
+    return insert_mesh(tmp_path_factory, _cfg())  # the friction settings do not enter the mesh
+
+
+@pytest.fixture(scope="module")
+def run(mesh):
     cfg = _cfg()
-    mesh = insert_mesh(tmp_path_factory, cfg)
     model = KneeGaitModel(cfg, mesh)
     res = run_knee_gait(cfg, mesh, frames=FRAMES, cycles=1, model=model)
     return model, res
@@ -64,3 +75,30 @@ def test_friction_state_goes_through_the_checkpoint(run):
     with pytest.raises(ValueError, match="friction state"):
         model.load_state({**d, "friction": {}})
 
+
+
+def _stuck_slip_um(res, mu):
+    """Slip (um) over each frame of the backside nodes stuck at its end (in contact, |t| < mu p)."""
+    b = res.fields["backside"]
+    p, t = b["pressure_mpa"], np.linalg.norm(b["shear_traction_mpa"], axis=2)
+    stuck = (p > 0) & (t < mu * p * (1 - 1e-6))
+    return 1e3 * np.linalg.norm(b["slip_mm"], axis=2)[stuck], stuck
+
+
+def test_uzawa_removes_the_stuck_nodes_elastic_slip(run, mesh):
+    """The in-Newton Uzawa loop (the exact-stick settings of benchmarks/knee_micromotion.py); the
+    re-solve loop is checked on the Mindlin block (tests/scenario/test_mindlin.py)."""
+    model, plain = run
+    cfg = _cfg(**UZAWA)
+    exact_model = KneeGaitModel(cfg, mesh)
+    exact = run_knee_gait(cfg, mesh, frames=FRAMES, cycles=1, model=exact_model)
+    assert exact.error is None
+    s_plain, stuck_plain = _stuck_slip_um(plain, model.mu_b)
+    s_exact, stuck_exact = _stuck_slip_um(exact, model.mu_b)
+    assert stuck_plain.sum() > 10 and stuck_exact.sum() > 10
+    # each (sub)step leaves a stuck node at most uzawa_tol_mm of motion; a frame has <= substeps of them
+    subs = max(r.substeps for r in exact.records)
+    bound_um = 1e3 * UZAWA["uzawa_tol_mm"] * subs
+    assert s_exact.max() <= bound_um
+    assert s_plain.max() > 10 * bound_um  # the plain return map's elastic stick motion |t| / k_t
+    assert exact_model.uzawa_counts["updates"] > 0

@@ -101,10 +101,10 @@ class FrictionLawFields(Section):
 
     #: keys each law ignores, beyond ``UZAWA_KEYS`` without Uzawa updates (the section's own keys)
     LAW_IGNORES: ClassVar[dict] = {"regularised": ("tangential_stiffness_factor", "uzawa_iterations", "uzawa_tol_mm",
-                                                   "uzawa_relaxation", "uzawa_predictor"),
+                                                   "uzawa_relaxation", "uzawa_update"),
                                    "return_map": ("slip_regularisation_mm",)}
     #: the keys read only with uzawa_iterations > 0
-    UZAWA_KEYS: ClassVar[tuple] = ("uzawa_tol_mm", "uzawa_relaxation", "uzawa_predictor")
+    UZAWA_KEYS: ClassVar[tuple] = ("uzawa_tol_mm", "uzawa_relaxation", "uzawa_update")
     friction_law: Literal["regularised", "return_map"] = Field(
         "regularised", description="regularised: Coulomb smoothed over slip_regularisation_mm (stuck nodes creep); "
         "return_map: tangential penalty with radial return and the committed traction as state (exact stick; "
@@ -120,9 +120,9 @@ class FrictionLawFields(Section):
     uzawa_relaxation: float = Field(1.0, gt=0, lt=2, description="return_map with uzawa_iterations > 0: the "
                                     "multiplier update lambda += rho (t_T - lambda), rho this factor (1: plain "
                                     "Uzawa; the fixed point does not depend on it; fem/friction_state.py)")
-    uzawa_predictor: Literal["none", "secant"] = Field(
-        "none", description="return_map with uzawa_iterations > 0: a step's first multiplier, the committed "
-        "traction (none) or its secant over the last two committed steps (secant; knee only)")
+    uzawa_update: Literal["resolve", "in_newton"] = Field(
+        "resolve", description="return_map with uzawa_iterations > 0: update the multiplier at converged "
+        "states and re-solve (resolve), or at every Newton iterate near convergence (in_newton; knee only)")
 
     def check_law_keys(self, rigid_material: str | None = None) -> None:
         """Raise ``ValueError`` naming a key given with a non-default value that ``friction_law`` ignores, or
@@ -136,14 +136,14 @@ class FrictionLawFields(Section):
         for key in unused:
             if getattr(self, key) != type(self).model_fields[key].default:
                 why = " without uzawa_iterations" if key in self.UZAWA_KEYS and self.friction_law != "regularised" \
-                    else ""
+                    and self.uzawa_iterations == 0 else ""
                 raise ValueError(f"contact.{key}: given, but contact.friction_law = {self.friction_law!r}{why} "
                                  "does not use it")
 
 
 class ContactSection(FrictionLawFields):
     LAW_IGNORES: ClassVar[dict] = {**FrictionLawFields.LAW_IGNORES,
-                                   "return_map": ("slip_regularisation_mm", "quadrature_degree", "uzawa_predictor")}
+                                   "return_map": ("slip_regularisation_mm", "quadrature_degree", "uzawa_update")}
     method: Literal["penalty"] = "penalty"
     RENAMED = {"penalty_factor": "penalty_stiffness_factor"}
     penalty_stiffness_factor: float = Field(30.0, gt=0, le=1e4, description="penalty stiffness k_n = factor * E / "

@@ -190,7 +190,8 @@ class BorderedNewton:
 
     # ------------------------------------------------------------------ solve
     def solve(self, targets, tol_r: float, tol_g: Sequence[float], max_it: int = 40,
-              on_singular: Callable | None = None, held: Sequence[int] = (), min_it: int = 0) -> BorderedResult:
+              on_singular: Callable | None = None, held: Sequence[int] = (), min_it: int = 0,
+              on_iterate: Callable[[], bool] | None = None, iterate_factor: float = 100.0) -> BorderedResult:
         """Newton to ``|R| <= tol_r`` and ``|G_i - g_i| <= tol_g[i]``.
 
         ``on_singular(j)`` may be given to handle a parameter with a vanishing Schur pivot
@@ -199,6 +200,10 @@ class BorderedNewton:
         not in the merit), but their Schur rows and columns are still formed, so that
         ``reduced_sensitivity`` can give dG_h/dp_h of the equilibrium reached.
         ``min_it``: Newton steps taken even if the start already meets the tolerances.
+        ``on_iterate()``: called at every iterate within ``iterate_factor`` times the tolerances; it may
+        change the problem (an augmented-Lagrangian multiplier update inside the Newton loop) and then
+        returns True: the residuals are re-evaluated, the merit history restarts and the iterate does
+        not count as converged. Convergence needs an iterate at which it returned False.
         """
         tol_g = np.asarray(tol_g, float)
         held = sorted(int(j) for j in held)
@@ -211,7 +216,11 @@ class BorderedNewton:
         if not (np.isfinite(rn) and np.all(np.isfinite(g))):
             return BorderedResult(False, 0, rn, tuple(g), "non-finite residual at start")
         for it in range(1, max_it + 1):
-            if it > min_it and rn <= tol_r and np.all(np.abs(g[act]) <= tol_g[act]):
+            near = rn <= iterate_factor * tol_r and np.all(np.abs(g[act]) <= iterate_factor * tol_g[act])
+            if on_iterate is not None and near and on_iterate():
+                rn, g = self.residuals(targets)
+                merits = [self.merit(rn, g, mask)]
+            elif it > min_it and rn <= tol_r and np.all(np.abs(g[act]) <= tol_g[act]):
                 return BorderedResult(True, it - 1, rn, tuple(g), "converged")
             # -- tangent blocks
             t0 = time.perf_counter()

@@ -5,9 +5,7 @@ committed tangential traction t_old (MPa) of its contact surface. :class:`Fricti
 as a P1 vector Function ``t_old`` on the cells next to the surface's facets; the forms use it in
 UFL, :meth:`commit` sets it to the converged step's t_T (the same UFL expression interpolated at
 the vertices), :meth:`augment` moves it towards that t_T without committing (the Uzawa multiplier
-update of an augmented-Lagrangian step, over-relaxed by a factor rho), :meth:`predict` starts a
-step's multiplier from the secant of the last two committed tractions (warm start),
-:meth:`revert` restores the committed value on a cut-back, and ``array`` / ``load`` carry it
+update of an augmented-Lagrangian step, over-relaxed by a factor rho), :meth:`revert` restores the committed value on a cut-back, and ``array`` / ``load`` carry it
 through checkpoints.
 
 Exactness (labelled): with vertex quadrature on the contact facets and P1 displacements the
@@ -48,9 +46,6 @@ class FrictionState:
         self.t_old = fem.Function(V1, name=name)
         self._tmp = fem.Function(V1)
         self._committed = np.zeros_like(self.t_old.x.array)
-        #: the committed traction before the last commit and that commit's step length (frames): the secant
-        self._committed_prev = np.zeros_like(self.t_old.x.array)
-        self._last_step = None
         self._expr = None
 
     def bind(self, tangential_traction_ufl) -> None:
@@ -85,29 +80,13 @@ class FrictionState:
         self.t_old.x.array[:] += float(relaxation) * d
         return self.V1.mesh.comm.allreduce(local, op=MPI.MAX)
 
-    def predict(self, step_len: float) -> None:
-        """Warm start of a step's multiplier: lambda = t_c + (step_len / s_last) (t_c - t_c,prev).
-
-        t_c, t_c,prev (MPa) the last two committed tractions and s_last (frames) the length of the
-        last committed step; no secant before two commits with a length (lambda = t_c). Only the
-        Uzawa loop's initial value: its fixed point does not depend on it.
-        """
-        self.t_old.x.array[:] = self._committed
-        if self._last_step:
-            self.t_old.x.array[:] += (float(step_len) / self._last_step) * (self._committed - self._committed_prev)
-
     def undo_augment(self) -> None:
         """Back to the multiplier before the last :meth:`augment` (the one the current state solved with)."""
         self.t_old.x.array[:] = self._prev
 
-    def commit(self, step_len: float | None = None) -> None:
-        """t_old <- t_T of the current (converged) state at the surface's vertices; committed.
-
-        ``step_len`` (frames) of the committed step feeds :meth:`predict`; None: no secant next.
-        """
+    def commit(self) -> None:
+        """t_old <- t_T of the current (converged) state at the surface's vertices; committed."""
         self._evaluate()
-        self._committed_prev[:] = self._committed
-        self._last_step = None if not step_len else float(step_len)
         self.t_old.x.array[:] = self._tmp.x.array
         self._committed[:] = self._tmp.x.array
 
@@ -119,8 +98,6 @@ class FrictionState:
         """No committed traction (the unloaded start)."""
         self.t_old.x.array[:] = 0.0
         self._committed[:] = 0.0
-        self._committed_prev[:] = 0.0
-        self._last_step = None
 
     @property
     def array(self) -> np.ndarray:
@@ -133,4 +110,3 @@ class FrictionState:
             raise ValueError("checkpoint: the friction state does not match this model's partition")
         self.t_old.x.array[:] = values
         self._committed[:] = values
-        self._last_step = None  # the secant's previous traction is not in a checkpoint

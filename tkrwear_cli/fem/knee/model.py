@@ -237,7 +237,7 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
             self.par_prev = list(self.par)
             self._step_len = float(step_len)
         for st in self.friction_states.values():  # before u_old moves: t_T of the increment since the last commit
-            st.commit(step_len)
+            st.commit()
         self.u_old.x.array[:] = self.u.x.array
         self.qm.commit()
         self.par = [float(c.value) for c in self.c_par]
@@ -300,9 +300,9 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         return [t[i] for i in self.idx]
 
     def solve(self, kin: Kinematics, ramp: float | None = None, step_len: float | None = None,
-              predict: bool = True):
+              predict: bool = True, on_iterate=None):
         """One (sub)step solve; ``predict=False`` starts from the current state (the Uzawa re-solves)
-        with the joint bordered Newton on all unknowns."""
+        with the joint bordered Newton on all unknowns (``on_iterate``: its in-Newton hook)."""
         self.set_target(kin)
         self.qm.dt_s = self.frame_dt_s * (1.0 if step_len is None else step_len)
         if ramp is not None:
@@ -314,7 +314,7 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         tols = dict(tol_r=1e-6 * F_scale, tol_g=self.equation_tolerances(F_scale),
                     max_it=s.max_newton_iterations, on_singular=self.recontact_step)
         if not predict:  # the Uzawa re-solves: the joint bordered Newton from the converged state
-            return self.solver.solve(self._targets(kin), **tols)
+            return self.solver.solve(self._targets(kin), **tols, on_iterate=on_iterate)
         if self.force_control:
             return self._solve_force(kin, tols, F_scale)
         return self._solve_held(kin, tols, F_scale)
@@ -338,6 +338,8 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         c = self.cfg.contact
         n_it = 0
         self.uzawa_counts["steps"] += 1
+        if c.uzawa_update == "in_newton":
+            return self._uzawa_in_newton(kin, ramp, step_len)
         for _ in range(c.uzawa_iterations):
             change = max(st.augment(c.uzawa_relaxation) for st in self.friction_states.values()) / self.k_t
             self.last_stick_residual_mm = change
@@ -351,6 +353,35 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
             if not res.converged:
                 return res, n_it
         return res, n_it
+
+    def _uzawa_in_newton(self, kin: Kinematics, ramp, step_len):
+        """The Uzawa loop inside one joint bordered Newton (``contact.uzawa_update = "in_newton"``).
+
+        From the converged (sub)step the multiplier is updated (as in :meth:`_uzawa`) at every Newton
+        iterate within 100 x the Newton tolerances (``BorderedNewton.solve``'s ``on_iterate``), not
+        only at converged states: an update costs one Newton iteration instead of a re-solve
+        (inexact Uzawa; the fixed point is the same). The solve converges at an iterate where the
+        stuck nodes' remaining motion max |t_T - lambda| / k_t is below ``contact.uzawa_tol_mm``, or
+        after ``contact.uzawa_iterations`` updates. Returns (result, its Newton iterations).
+        """
+        c = self.cfg.contact
+        n_up = [0]
+
+        def update() -> bool:
+            if n_up[0] >= c.uzawa_iterations:
+                return False
+            change = max(st.augment(c.uzawa_relaxation) for st in self.friction_states.values()) / self.k_t
+            self.last_stick_residual_mm = change
+            if change <= c.uzawa_tol_mm:
+                for st in self.friction_states.values():
+                    st.undo_augment()
+                return False
+            n_up[0] += 1
+            self.uzawa_counts["updates"] += 1
+            return True
+
+        res = self.solve(kin, ramp, step_len, predict=False, on_iterate=update)
+        return res, res.iterations
 
     def advance(self, target: Kinematics, ramp: float | None = None, before_commit=None):
         """Solve from the committed state to ``target`` with cut-backs; commit sub-steps.
@@ -366,10 +397,6 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         while done < 1.0 - 1e-12:
             goal = min(1.0, done + frac)
             sub = start.lerp(target, goal)
-            if self.friction_states and self.cfg.contact.uzawa_iterations and \
-                    self.cfg.contact.uzawa_predictor == "secant":
-                for st in self.friction_states.values():
-                    st.predict(goal - done)
             res = self.solve(sub, ramp, step_len=goal - done)
             n_it += res.iterations
             if res.converged and self.friction_states and self.cfg.contact.uzawa_iterations:
