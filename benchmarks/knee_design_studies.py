@@ -4,26 +4,28 @@ interference fit 0 against 0.254 mm (the seed reports -9.88 % cumulative backsid
 J2 insert, polished CoCr tray (mu 0.04), ISO 14243-3 with preconditioning (5 % rule), the
 deformable knee gait of docs/knee_gait.md. Assumptions in every row: the AMK/PFC dimensions
 (docs/geometry.md; only the lock differs between the two designs) and the ISO waveform beyond
-14 % (docs/loading.md). Writes benchmarks/out/knee_design_studies.{csv,md}.
-Usage: ``python knee_design_studies.py [SIZE_CONTACT_MM]`` (default 2.5 mm).
+14 % (docs/loading.md). Writes benchmarks/out/knee_design_studies.{csv,md}, or with
+``--law exact_stick`` (the return map with its Uzawa loop, ``knee_micromotion.LAWS``)
+knee_design_studies_exact_stick.{csv,md}.
+Usage: ``python knee_design_studies.py [SIZE_CONTACT_MM] [--law regularised|exact_stick]`` (default 2.5 mm).
 """
 
 from __future__ import annotations
 
 import sys
 
-from _common import machine_note, write_tables
-from knee_micromotion import run_case
+from _common import machine_note, option, write_tables
+from knee_micromotion import LAWS, run_case
 
 KEYS = ("cumulative_peak_um", "cumulative_mean_um", "ap_max_medial_um", "ap_max_lateral_um", "ml_range_um",
         "ie_range_deg")
 
 
-def main(size_mm: float):
+def main(size_mm: float, law: str = "regularised"):
     cases = {"dovetail (AMK), size-on-size": ("amk_dovetail", {}),
              "PFC rim, interference 0": ("pfc_lock", {"interference_mm": 0.0}),
              "PFC rim, interference 0.254 mm": ("pfc_lock", {"interference_mm": 0.254})}
-    res = {name: run_case("j2", "cocr_polished", 0.0, 0.0, size_mm=size_mm, design=d, lock=lk)
+    res = {name: run_case("j2", "cocr_polished", 0.0, 0.0, size_mm=size_mm, design=d, lock=lk, law=law)
            for name, (d, lk) in cases.items()}
     rows = []
     for study, a, b, seed in (("lock: PFC rim (0.254) vs dovetail", "dovetail (AMK), size-on-size",
@@ -41,9 +43,15 @@ def main(size_mm: float):
                      "change_percent": r["wall_s"], "seed": f"{r['dofs']} DOFs"})
     comments = [machine_note(), f"mesh size_contact_mm = {size_mm}, P1, J2 (seed Table 3), CoCr mu 0.04",
                 "assumptions: AMK/PFC dimensions (docs/geometry.md), ISO 14243-3 beyond 14 % (docs/loading.md)",
-                "the seed's figure is for side-by-side comparison, not an output"]
-    write_tables("knee_design_studies", "Lock design studies (seed 4.3)", rows, comments)
+                "the seed's figure is for side-by-side comparison, not an output",
+                f"friction law {law!r}: contact settings {LAWS[law] or 'the defaults'}"]
+    name = "knee_design_studies" if law == "regularised" else f"knee_design_studies_{law}"
+    write_tables(name, f"Lock design studies (seed 4.3), friction law {law}", rows, comments)
 
 
 if __name__ == "__main__":
-    main(float(sys.argv[1]) if len(sys.argv) > 1 else 2.5)
+    argv = sys.argv[1:]
+    law = option(argv, "--law", "regularised")
+    if law not in LAWS:
+        raise SystemExit(f"--law {law!r}: expected one of {', '.join(LAWS)}")
+    main(float(argv[0]) if argv else 2.5, law)

@@ -18,26 +18,30 @@ corroboration; what is not fitted is the order medial > lateral and the ML and I
 Assumptions: AMK dimensions (docs/geometry.md), ISO 14243-3 beyond 14 % (docs/loading.md).
 
 Writes benchmarks/out/knee_lock_play.{csv,md}. Usage: ``python knee_lock_play.py`` after
-``knee_micromotion.py`` (same mesh size, read from its table).
+``knee_micromotion.py`` (same mesh size, read from its table); ``--law exact_stick`` (the return
+map with its Uzawa loop, ``knee_micromotion.LAWS``) reads knee_micromotion_exact_stick.csv and
+writes knee_lock_play_exact_stick.{csv,md}.
 """
 
 from __future__ import annotations
 
 import csv
+import sys
 
 import numpy as np
-from _common import OUT, machine_note, write_tables
-from knee_micromotion import measured_rows, run_case
+from _common import OUT, machine_note, option, write_tables
+from knee_micromotion import LAWS, measured_rows, run_case
 
 from tkrwear_cli.loop.lock_play import identify_clearance, spread_error
 
 
-def main():
-    with open(OUT / "knee_micromotion.csv") as f:
+def main(law: str = "regularised"):
+    sfx = "" if law == "regularised" else f"_{law}"
+    with open(OUT / f"knee_micromotion{sfx}.csv") as f:
         sweep = [r for r in csv.DictReader(line for line in f if not line.startswith("#")) if r["source"] == "tkrwear" and r["material"] == "j2"
                  and r["tray"] == "cocr_polished" and r["femur_ml"] == "free" and float(r["rail_clearance_mm"]) == 0]
     meas = next(r for r in measured_rows() if r["kind"] == "measured")
-    size_mm = float(next(line for line in (OUT / "knee_micromotion.md").read_text().splitlines()
+    size_mm = float(next(line for line in (OUT / f"knee_micromotion{sfx}.md").read_text().splitlines()
                          if "size_contact_mm" in line).split("=")[1].split("(")[0])
     c = [float(r["pin_clearance_mm"]) for r in sweep]
     med = [float(r["ap_max_medial_um"]) for r in sweep]
@@ -45,7 +49,7 @@ def main():
     target = {s: (float(meas[f"ap_{s}_um"]), float(meas[f"ap_{s}_spread_um"])) for s in ("medial", "lateral")}
     c_id = identify_clearance(c, med, lat, target)
     before = next(r for r in sweep if float(r["pin_clearance_mm"]) == 0.0)
-    after = run_case("j2", "cocr_polished", c_id, 0.0, size_mm=size_mm)
+    after = run_case("j2", "cocr_polished", c_id, 0.0, size_mm=size_mm, law=law)
     rows = []
     for label, pin, am, al, ml, ie in (
             ("before: size-on-size lock", 0.0, float(before["ap_max_medial_um"]), float(before["ap_max_lateral_um"]),
@@ -71,10 +75,15 @@ def main():
                 "(linear interpolation), then simulated",
                 "the clearance is IDENTIFIED from these two means (not published for the AMK): an assumption fitted "
                 "to data, not a corroboration; medial > lateral, ML and IE are not fitted",
-                "assumptions: AMK dimensions (docs/geometry.md), ISO 14243-3 beyond 14 % (docs/loading.md)"]
-    write_tables("knee_lock_play", "AMK backside micromotion: lock play identified from the knee simulator", rows,
-                 comments)
+                "assumptions: AMK dimensions (docs/geometry.md), ISO 14243-3 beyond 14 % (docs/loading.md)",
+                f"friction law {law!r}: contact settings {LAWS[law] or 'the defaults'}"]
+    write_tables(f"knee_lock_play{sfx}", f"AMK backside micromotion: lock play identified from the knee simulator, "
+                 f"friction law {law}", rows, comments)
 
 
 if __name__ == "__main__":
-    main()
+    argv = sys.argv[1:]
+    law = option(argv, "--law", "regularised")
+    if law not in LAWS:
+        raise SystemExit(f"--law {law!r}: expected one of {', '.join(LAWS)}")
+    main(law)

@@ -31,7 +31,7 @@ from _common import OUT, ROOT, RUNS, machine_note, option, write_tables
 #: the friction laws of ``--law``: the contact settings each one adds (benchmarks/out/knee_friction_law.md)
 LAWS = {"regularised": {},
         "exact_stick": {"friction_law": "return_map", "tangential_stiffness_factor": 0.1, "uzawa_iterations": 10,
-                        "uzawa_tol_mm": 1e-4, "uzawa_update": "in_newton"}}
+                        "uzawa_tol_mm": 1e-4, "uzawa_update": "in_newton", "uzawa_surfaces": "tray"}}
 #: the figures compared row by row between the laws (knee_micromotion_law_change.md)
 COMPARED = ("ap_max_medial_um", "ap_max_lateral_um", "ml_range_um", "ie_range_deg", "cumulative_peak_um",
             "cumulative_mean_um", "newton_iterations", "wall_s")
@@ -43,11 +43,11 @@ CASES = [
     ("j2", "cocr_polished", 0.2, 0.0),
     ("j2", "cocr_polished", 0.3, 0.0),
     ("j2", "cocr_polished", 0.4, 0.0),
+    ("j2", "ti_grit_blasted", 0.0, 0.0),
     ("linear_elastic", "cocr_polished", 0.0, 0.0),
     ("linear_elastic", "cocr_polished", 0.2, 0.0),
     ("viscoelastic", "cocr_polished", 0.0, 0.0),
     ("viscoelastic", "cocr_polished", 0.2, 0.0),
-    ("j2", "ti_grit_blasted", 0.0, 0.0),
     ("j2", "cocr_polished", 0.2, 0.1),
     ("j2", "cocr_polished", 0.2, 0.2),
     ("j2", "cocr_polished", 0.0, 0.0, "fixed"),

@@ -125,6 +125,8 @@ def test_mindlin_formulas_reduce_to_their_limits():
     ({"friction_law": "regularised", "uzawa_update": "in_newton"}, "uzawa_update: given"),
     ({"friction_law": "return_map", "uzawa_iterations": 3, "uzawa_update": "in_newton"},
      "contact.uzawa_update: given, but contact.friction_law = 'return_map' does not use it"),
+    ({"friction_law": "return_map", "uzawa_iterations": 3, "uzawa_surfaces": "tray"},
+     "contact.uzawa_surfaces: given, but contact.friction_law = 'return_map' does not use it"),
     ({"friction_law": "return_map", "friction_coefficient": 0.3}, "needs mesh.degree = 1"),
 ])
 def test_benchmark_config_refuses_settings_the_chosen_law_ignores(contact, needle):

@@ -20,7 +20,7 @@ FRAMES = [(1, Kinematics(0.0, 800.0, 0.0, 0.0)), (2, Kinematics(0.0, 2000.0, 0.0
 
 
 #: the Uzawa settings of the exact-stick check (benchmarks/out/knee_friction_law.md)
-UZAWA = {"uzawa_iterations": 10, "uzawa_tol_mm": 1e-4, "uzawa_update": "in_newton"}
+UZAWA = {"uzawa_iterations": 10, "uzawa_tol_mm": 1e-4, "uzawa_update": "in_newton", "uzawa_surfaces": "tray"}
 
 
 def _cfg(law="return_map", **contact):

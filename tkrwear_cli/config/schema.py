@@ -101,10 +101,10 @@ class FrictionLawFields(Section):
 
     #: keys each law ignores, beyond ``UZAWA_KEYS`` without Uzawa updates (the section's own keys)
     LAW_IGNORES: ClassVar[dict] = {"regularised": ("tangential_stiffness_factor", "uzawa_iterations", "uzawa_tol_mm",
-                                                   "uzawa_relaxation", "uzawa_update"),
+                                                   "uzawa_relaxation", "uzawa_update", "uzawa_surfaces"),
                                    "return_map": ("slip_regularisation_mm",)}
     #: the keys read only with uzawa_iterations > 0
-    UZAWA_KEYS: ClassVar[tuple] = ("uzawa_tol_mm", "uzawa_relaxation", "uzawa_update")
+    UZAWA_KEYS: ClassVar[tuple] = ("uzawa_tol_mm", "uzawa_relaxation", "uzawa_update", "uzawa_surfaces")
     friction_law: Literal["regularised", "return_map"] = Field(
         "regularised", description="regularised: Coulomb smoothed over slip_regularisation_mm (stuck nodes creep); "
         "return_map: tangential penalty with radial return and the committed traction as state (exact stick; "
@@ -123,6 +123,10 @@ class FrictionLawFields(Section):
     uzawa_update: Literal["resolve", "in_newton"] = Field(
         "resolve", description="return_map with uzawa_iterations > 0: update the multiplier at converged "
         "states and re-solve (resolve), or at every Newton iterate near convergence (in_newton; knee only)")
+    uzawa_surfaces: Literal["all", "tray"] = Field(
+        "all", description="return_map with uzawa_iterations > 0: the contact surfaces whose stick the Uzawa loop "
+        "makes exact: all, or the tray's (backside and lock; the articular ones keep the plain return map, a stuck "
+        "node moving <= mu p / k_t; knee only)")
 
     def check_law_keys(self, rigid_material: str | None = None) -> None:
         """Raise ``ValueError`` naming a key given with a non-default value that ``friction_law`` ignores, or
@@ -143,7 +147,8 @@ class FrictionLawFields(Section):
 
 class ContactSection(FrictionLawFields):
     LAW_IGNORES: ClassVar[dict] = {**FrictionLawFields.LAW_IGNORES,
-                                   "return_map": ("slip_regularisation_mm", "quadrature_degree", "uzawa_update")}
+                                   "return_map": ("slip_regularisation_mm", "quadrature_degree", "uzawa_update",
+                                                  "uzawa_surfaces")}
     method: Literal["penalty"] = "penalty"
     RENAMED = {"penalty_factor": "penalty_stiffness_factor"}
     penalty_stiffness_factor: float = Field(30.0, gt=0, le=1e4, description="penalty stiffness k_n = factor * E / "

@@ -84,6 +84,14 @@ class ReturnMapCoulomb:
         lim = self.mu * p
         return ufl.conditional(ufl.le(norm, lim), tr, lim * tr / norm)
 
+    def stuck_ufl(self, g, n, s_t, t_old):
+        """1 where the trial traction is inside the cone (a stuck point), else 0, as UFL."""
+        t0 = t_old - ufl.dot(t_old, n) * n
+        tr = t0 - self.k_t * s_t
+        p = self.pressure_ufl(g)
+        return ufl.conditional(ufl.And(ufl.gt(p, 0), ufl.le(ufl.sqrt(ufl.dot(tr, tr) + _T_TINY_MPA**2), self.mu * p)),
+                               1.0, 0.0)
+
     def traction_ufl(self, g, n, s_t=None, t_old=None):
         """t = p n + t_T (MPa) as UFL; ``s_t`` None or mu = 0: frictionless."""
         p = self.pressure_ufl(g)

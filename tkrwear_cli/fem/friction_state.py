@@ -47,13 +47,19 @@ class FrictionState:
         self._tmp = fem.Function(V1)
         self._committed = np.zeros_like(self.t_old.x.array)
         self._expr = None
+        self._expr_stuck = None
+        self._tmp_stuck = fem.Function(V1)
 
-    def bind(self, tangential_traction_ufl) -> None:
+    def bind(self, tangential_traction_ufl, stuck_ufl=None) -> None:
         """Compile the UFL t_T (MPa) of the forms that :meth:`commit` interpolates (once: one state
-        belongs to one contact law on one surface)."""
+        belongs to one contact law on one surface); ``stuck_ufl`` (1 at stuck points, else 0)
+        restricts :meth:`augment`'s measure to the stuck points (None: every point)."""
         if self._expr is not None:
             raise RuntimeError("FrictionState bound twice: two contact terms would share one committed traction")
         self._expr = fem.Expression(tangential_traction_ufl, self.V1.element.interpolation_points)
+        if stuck_ufl is not None:
+            self._expr_stuck = fem.Expression(stuck_ufl * (tangential_traction_ufl - self.t_old),
+                                              self.V1.element.interpolation_points)
 
     def _evaluate(self) -> None:
         if self._expr is None:
@@ -66,8 +72,9 @@ class FrictionState:
         """Uzawa update of the multiplier lambda = t_old, not committed:
         ``lambda <- lambda + rho (t_T - lambda)`` with rho = ``relaxation`` (1: lambda <- t_T).
 
-        Returns max |t_T - lambda| (MPa) over the mesh (all ranks) before the update: divided by
-        k_t it is the largest motion (mm) a stuck node still has in the current solve (0 at the
+        Returns max |t_T - lambda| (MPa) over the mesh's stuck points (all points if bound without
+        ``stuck_ufl``; all ranks) before the update: divided by k_t it is the largest motion (mm) a
+        stuck node still has in the current solve (0 at the
         fixed point, where t_T = lambda - k_t ds_T gives ds_T = 0 for every stuck node; the fixed
         point does not depend on rho). Over-relaxation (labelled): for one stuck node held by a
         structural stiffness K the error contracts by ``|1 - rho k_t / (K + k_t)|`` per update,
@@ -75,9 +82,17 @@ class FrictionState:
         """
         self._evaluate()
         d = self._tmp.x.array - self.t_old.x.array
-        local = float(np.max(np.abs(d), initial=0.0))
+        if self._expr_stuck is not None:
+            self._tmp_stuck.x.array[:] = 0.0
+            self._tmp_stuck.interpolate(self._expr_stuck, cells0=self.cells)
+            local = float(np.max(np.abs(self._tmp_stuck.x.array), initial=0.0))
+        else:
+            local = float(np.max(np.abs(d), initial=0.0))
         self._prev = self.t_old.x.array.copy()
-        self.t_old.x.array[:] += float(relaxation) * d
+        if relaxation == 1.0:
+            self.t_old.x.array[:] = self._tmp.x.array  # exactly t_T (the plain Uzawa update)
+        else:
+            self.t_old.x.array[:] += float(relaxation) * d
         return self.V1.mesh.comm.allreduce(local, op=MPI.MAX)
 
     def undo_augment(self) -> None:

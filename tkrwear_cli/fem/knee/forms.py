@@ -36,10 +36,10 @@ def _penalty_traction(g, n, u, u_old, dc, k_n, mu, eps, law="regularised", k_t=N
     """Traction of :func:`contact_law` at gap g, normal n (UFL); ``state`` the contact tag's
     ``FrictionState`` of a stateful law, bound here to the t_T it commits."""
     cl = contact_law(k_n, mu, eps, law, k_t)
-    t = cl.traction_ufl(g, n, tangential_slip(u, u_old, n, dc) if mu > 0 else None,
-                        None if state is None else state.t_old)
+    s_t = tangential_slip(u, u_old, n, dc) if mu > 0 else None
+    t = cl.traction_ufl(g, n, s_t, None if state is None else state.t_old)
     if state is not None:
-        state.bind(t - cl.pressure_ufl(g) * n)
+        state.bind(t - cl.pressure_ufl(g) * n, cl.stuck_ufl(g, n, s_t, state.t_old))
     return t
 
 

@@ -109,6 +109,10 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         self.z_load = float(cfg.dish_bottom_z_mm)
 
         self.friction_states = self._friction_states(ft)
+        #: the states the Uzawa loop updates (contact.uzawa_surfaces): all, or the tray pieces' tags
+        tray_tags = {int(p.acts_on) for p in self.tray_pieces}
+        self.uzawa_states = [st for tag, st in self.friction_states.items()
+                             if cfg.contact.uzawa_surfaces == "all" or tag in tray_tags]
         self.last_stick_residual_mm = float("nan")  #: the Uzawa loop's last remaining stick motion (mm)
         #: Uzawa loop counters over the model's life: (sub)steps that entered it, multiplier updates (re-solves)
         self.uzawa_counts = {"steps": 0, "updates": 0}
@@ -341,10 +345,10 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         if c.uzawa_update == "in_newton":
             return self._uzawa_in_newton(kin, ramp, step_len)
         for _ in range(c.uzawa_iterations):
-            change = max(st.augment(c.uzawa_relaxation) for st in self.friction_states.values()) / self.k_t
+            change = max(st.augment(c.uzawa_relaxation) for st in self.uzawa_states) / self.k_t
             self.last_stick_residual_mm = change
             if change <= c.uzawa_tol_mm:
-                for st in self.friction_states.values():
+                for st in self.uzawa_states:
                     st.undo_augment()  # the converged state solved with the previous multiplier
                 return res, n_it
             self.uzawa_counts["updates"] += 1
@@ -370,10 +374,10 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         def update() -> bool:
             if n_up[0] >= c.uzawa_iterations:
                 return False
-            change = max(st.augment(c.uzawa_relaxation) for st in self.friction_states.values()) / self.k_t
+            change = max(st.augment(c.uzawa_relaxation) for st in self.uzawa_states) / self.k_t
             self.last_stick_residual_mm = change
             if change <= c.uzawa_tol_mm:
-                for st in self.friction_states.values():
+                for st in self.uzawa_states:
                     st.undo_augment()
                 return False
             n_up[0] += 1
@@ -399,7 +403,7 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
             sub = start.lerp(target, goal)
             res = self.solve(sub, ramp, step_len=goal - done)
             n_it += res.iterations
-            if res.converged and self.friction_states and self.cfg.contact.uzawa_iterations:
+            if res.converged and self.uzawa_states and self.cfg.contact.uzawa_iterations:
                 res, n_more = self._uzawa(sub, ramp, goal - done, res)
                 n_it += n_more
             if res.converged:
