@@ -7,7 +7,8 @@ and its return-map traction is below mu p; its creep is its slip length (docs/fi
 over the frames it sticks in, under each law on the same node-frames. ``kt_factor`` arguments:
 the return map's k_t / k_n, ``0.1:10`` with 10 Uzawa updates per (sub)step,
 ``0.1:10:1.6:secant:2e-5:in_newton`` also with the update's over-relaxation, the multiplier's warm
-start, the Uzawa tolerance (mm) and where the multiplier is updated (default 0.1 and 1.0; 1.0 did not converge at frame 22 here).
+start (removed: it did not win), the Uzawa tolerance (mm), where the multiplier is updated and
+on which surfaces (``0.1:10:::1e-4:in_newton:tray``: the exact_stick law of knee_micromotion.py) (default 0.1 and 1.0; 1.0 did not converge at frame 22 here).
 
 Writes benchmarks/out/knee_friction_law.{csv,md}. Run:
     cd benchmarks && PYTHONPATH=.. ../.venv/bin/python knee_friction_law.py [kt_factor ...]
@@ -50,10 +51,10 @@ def run(law, ktf=None, uzawa=0, uzawa_opts=None):
     if not mesh.exists():
         mesh.parent.mkdir(parents=True, exist_ok=True)
         build_insert(cfg, mesh)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     model = KneeGaitModel(cfg, mesh)
     res = run_knee_gait(cfg, mesh, cycles=CYCLES, model=model)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     if res.error is not None:
         return {"law": law, "kt_factor": ktf, "uzawa": uzawa, **_opts_cols(uzawa_opts), "error": str(res.error)}, None
     c = res.cycles[-1]
@@ -61,7 +62,7 @@ def run(law, ktf=None, uzawa=0, uzawa_opts=None):
     recs = [r for r in res.records if r.cycle == CYCLES]
     row = {"law": law, "kt_factor": ktf, "uzawa": uzawa, **_opts_cols(uzawa_opts), "error": "",
            "newton_per_frame": float(np.mean([r.newton_iterations for r in recs])),
-           "cycle_wall_s": c.wall_s, "run_wall_s": wall, "ap_range_medial_um": c.ap_range_medial_um,
+           "cycle_wall_s": c.wall_s, "run_wall_s": wall, "run_cpu_s": cpu, "ap_range_medial_um": c.ap_range_medial_um,
            "ap_range_lateral_um": c.ap_range_lateral_um, "ml_range_um": c.ml_range_um, "ie_range_deg": c.ie_range_deg,
            "peak_cumulative_um": c.peak_cumulative_um, "mean_cumulative_um": c.mean_cumulative_um,
            "k_n": res.k_n, "uzawa_steps": model.uzawa_counts["steps"],
@@ -91,11 +92,12 @@ def stuck_metrics(b, b_reg, k_t, mu=0.5):
 def _opts_cols(opts):
     o = opts or {}
     return {"relaxation": o.get("uzawa_relaxation", 1.0),
-            "uzawa_tol_um": 1e3 * o.get("uzawa_tol_mm", 1e-5), "update": o.get("uzawa_update", "resolve")}
+            "uzawa_tol_um": 1e3 * o.get("uzawa_tol_mm", 1e-5), "update": o.get("uzawa_update", "resolve"),
+            "surfaces": o.get("uzawa_surfaces", "all")}
 
 
 def parse_case(arg: str):
-    """``kt_factor[:uzawa[:relaxation[:predictor[:tol_mm[:update]]]]]`` -> (kt_factor, uzawa, contact options)."""
+    """``kt_factor[:uzawa[:relaxation[:(removed)[:tol_mm[:update[:surfaces]]]]]]`` -> (kt_factor, uzawa, options)."""
     parts = str(arg).split(":")
     ktf, uz = float(parts[0]), int(parts[1]) if len(parts) > 1 and parts[1] else 0
     opts = {}
@@ -108,6 +110,8 @@ def parse_case(arg: str):
         opts["uzawa_tol_mm"] = float(parts[4])
     if len(parts) > 5 and parts[5]:
         opts["uzawa_update"] = parts[5]
+    if len(parts) > 6 and parts[6]:
+        opts["uzawa_surfaces"] = parts[6]
     return ktf, uz, opts
 
 
@@ -119,6 +123,8 @@ def _write(rows, base):
     for r in out:
         n = r["newton_per_frame"]
         r["newton_ratio_vs_regularised"] = n / base["newton_per_frame"] if isinstance(n, float) else float("nan")
+        c = r.get("run_cpu_s")
+        r["cpu_ratio_vs_regularised"] = c / base["run_cpu_s"] if isinstance(c, float) else float("nan")
     write_tables("knee_friction_law", "Friction law on the coarse knee (Ti tray, first cycle)", out, [
         f"AMK, J2, h 2.5 mm, grit-blasted Ti (backside mu 0.5), ISO 14243-3, {N_FRAMES} frames, {CYCLES} cycle(s) "
         "from the seated insert; figures of the last cycle",
@@ -127,7 +133,9 @@ def _write(rows, base):
         "the nodes stuck in some frame (and max), under the return map and the regularised law (same node-frames)",
         "k_t = kt_factor x k_n; the plain return map moves a stuck node by |t|/k_t (elastic_stick_motion_max_um, "
         "the plain law's bound; the Uzawa loop removes that motion, see stuck_creep)",
-        "a row with an error did not converge (its message)", machine_note()])
+        "a row with an error did not converge (its message)",
+        "run_cpu_s: CPU time of the process (all its threads; less sensitive to the other runs on the machine than "
+        "the wall time)", machine_note()])
 
 
 def main(kt_factors=("0.1", "1.0")):
