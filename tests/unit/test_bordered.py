@@ -147,3 +147,43 @@ def test_scalar_terms_add_a_spring_on_a_parameter():
     assert float(c[0].value) + float(c[1].value) / 2 == pytest.approx(G1, abs=1e-12)
     assert sol.functionals()[1] - sol.functionals()[0] == pytest.approx(-0.7, abs=1e-12)  # = F_r(p2)
     assert sol.border_matrix()[1, 1] == -k
+
+
+def test_on_iterate_updates_a_multiplier_inside_the_newton_loop():
+    """An augmented-Lagrangian style hook: lam <- (lam + LAM) / 2 at each near-converged iterate until
+    the change is below 1e-9. The problem is linear, so every Newton step is exact: each update
+    costs exactly one iteration, and the converged state solves the problem at the final lam
+    (int u = p1 + p2 / 2 + lam = G1)."""
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    u, v = fem.Function(V), ufl.TestFunction(V)
+    c = [fem.Constant(msh, 0.0), fem.Constant(msh, 0.0)]
+    lam, target = fem.Constant(msh, 0.0), 0.2
+    x = ufl.SpatialCoordinate(msh)
+    p = [ufl.variable(ci) for ci in c]
+    du = ufl.TrialFunction(u.function_space)
+    r = ufl.inner(ufl.grad(u), ufl.grad(v)) + u * v - (p[0] + p[1] * x[0] + lam) * v
+    R = r * ufl.dx
+    G = [u * ufl.dx, x[0] * u * ufl.dx]
+    sol = BorderedNewton(u, R, ufl.derivative(R, u, du), c, [ufl.diff(r, pj) * ufl.dx for pj in p], G,
+                         [ufl.derivative(g, u, v) for g in G], [[None, None], [None, None]], "tb_hook3_",
+                         max_param_step=1e3)
+    updates = []
+
+    def hook():
+        new = 0.5 * (float(lam.value) + target)
+        if abs(new - float(lam.value)) <= 1e-9:
+            return False
+        lam.value = new
+        updates.append(new)
+        return True
+
+    res = sol.solve([G1, G2], tol_r=1e-11, tol_g=[1e-12, 1e-12], max_it=60, on_iterate=hook)
+    assert res.converged
+    n = len(updates)
+    # update k changes lam by LAM / 2^k; the hook stops at the first change 0.2 / 2^(n+1) <= 1e-9
+    assert n == math.ceil(math.log2(target / 1e-9)) - 1
+    assert res.iterations == n + 1  # one exact Newton step per update, and one after the last
+    lam_f = float(lam.value)
+    assert abs(lam_f - target) <= 2e-9
+    assert float(c[0].value) + float(c[1].value) / 2 + lam_f == pytest.approx(G1, abs=1e-10)

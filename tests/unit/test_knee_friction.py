@@ -76,7 +76,6 @@ def test_friction_state_goes_through_the_checkpoint(run):
         model.load_state({**d, "friction": {}})
 
 
-
 def _stuck_slip_um(res, mu):
     """Slip (um) over each frame of the backside nodes stuck at its end (in contact, |t| < mu p)."""
     b = res.fields["backside"]
