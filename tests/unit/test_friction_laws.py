@@ -120,8 +120,8 @@ def test_mindlin_formulas_reduce_to_their_limits():
     ({"friction_law": "return_map", "slip_regularisation_mm": 2e-3},
      "contact.slip_regularisation_mm: given, but contact.friction_law = 'return_map' does not use it"),
     ({"friction_law": "return_map", "uzawa_tol_mm": 1e-4}, "uzawa_tol_mm: given"),
-    ({"friction_law": "return_map", "uzawa_relaxation": 1.5}, "uzawa_relaxation: given, but contact.friction_law = "
-     "'return_map' without uzawa_iterations does not use it"),
+    ({"friction_law": "return_map", "uzawa_relaxation": 1.5},
+     ("uzawa_relaxation: given, but contact.friction_law = 'return_map' without uzawa_iterations does not use it")),
     ({"friction_law": "regularised", "uzawa_update": "in_newton"}, "uzawa_update: given"),
     ({"friction_law": "return_map", "uzawa_iterations": 3, "uzawa_update": "in_newton"},
      "contact.uzawa_update: given, but contact.friction_law = 'return_map' does not use it"),
