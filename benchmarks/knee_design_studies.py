@@ -21,12 +21,35 @@ KEYS = ("cumulative_peak_um", "cumulative_mean_um", "ap_max_medial_um", "ap_max_
         "ie_range_deg")
 
 
+def _from_micromotion(size_mm: float, law: str):
+    """The dovetail row (J2, CoCr, free ML, no clearance) of knee_micromotion_<law>.csv at ``size_mm`` if there
+    is one (the same ``run_case`` call; exact-stick law only), else None."""
+    import csv
+
+    from _common import OUT
+
+    path = OUT / f"knee_micromotion_{law}.csv"
+    if law == "regularised" or not path.is_file() or f"size_contact_mm = {size_mm} " not in \
+            path.with_suffix(".md").read_text():
+        return None
+    with open(path) as f:
+        for r in csv.DictReader(line for line in f if not line.startswith("#")):
+            if (r["source"], r["design"], r["material"], r["tray"], r["femur_ml"]) == \
+                    ("tkrwear", "amk_dovetail", "j2", "cocr_polished", "free") and \
+                    float(r["pin_clearance_mm"]) == 0 and float(r["rail_clearance_mm"]) == 0:
+                return {k: (float(v) if k in KEYS or k in ("cycles", "newton_iterations", "wall_s", "dofs") else v)
+                        for k, v in r.items()}
+    return None
+
+
 def main(size_mm: float, law: str = "regularised"):
     cases = {"dovetail (AMK), size-on-size": ("amk_dovetail", {}),
              "PFC rim, interference 0": ("pfc_lock", {"interference_mm": 0.0}),
              "PFC rim, interference 0.254 mm": ("pfc_lock", {"interference_mm": 0.254})}
-    res = {name: run_case("j2", "cocr_polished", 0.0, 0.0, size_mm=size_mm, design=d, lock=lk, law=law)
-           for name, (d, lk) in cases.items()}
+    res = {}
+    for name, (d, lk) in cases.items():
+        res[name] = (_from_micromotion(size_mm, law) if d == "amk_dovetail" else None) or \
+            run_case("j2", "cocr_polished", 0.0, 0.0, size_mm=size_mm, design=d, lock=lk, law=law)
     rows = []
     for study, a, b, seed in (("lock: PFC rim (0.254) vs dovetail", "dovetail (AMK), size-on-size",
                                "PFC rim, interference 0.254 mm", "PFC-type reduces backside micromotion (4.3)"),
