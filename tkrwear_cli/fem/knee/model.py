@@ -113,7 +113,13 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         self.z_load = float(cfg.dish_bottom_z_mm)
 
         self.friction_states = self._friction_states(ft)
+        #: the states the Uzawa loop updates (contact.uzawa_surfaces): all, or the tray pieces' tags
+        tray_tags = {int(p.acts_on) for p in self.tray_pieces}
+        self.uzawa_states = [st for tag, st in self.friction_states.items()
+                             if cfg.contact.uzawa_surfaces == "all" or tag in tray_tags]
         self.last_stick_residual_mm = float("nan")  #: the Uzawa loop's last remaining stick motion (mm)
+        #: Uzawa loop counters over the model's life: (sub)steps that entered it, multiplier updates (re-solves)
+        self.uzawa_counts = {"steps": 0, "updates": 0}
         forms = build_forms(self, ft)  # binds friction_states
         self._fz_forms, self._tray_fz, self.tray_by_tag = forms.fz_forms, forms.tray_fz, forms.tray_by_tag
         self._tray_loads = forms.tray_loads
@@ -302,9 +308,9 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         return [t[i] for i in self.idx]
 
     def solve(self, kin: Kinematics, ramp: float | None = None, step_len: float | None = None,
-              predict: bool = True):
+              predict: bool = True, on_iterate=None):
         """One (sub)step solve; ``predict=False`` starts from the current state (the Uzawa re-solves)
-        with the joint bordered Newton on all unknowns."""
+        with the joint bordered Newton on all unknowns (``on_iterate``: its in-Newton hook)."""
         self.set_target(kin)
         self.qm.dt_s = self.frame_dt_s * (1.0 if step_len is None else step_len)
         if ramp is not None:
@@ -316,7 +322,7 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         tols = dict(tol_r=1e-6 * F_scale, tol_g=self.equation_tolerances(F_scale),
                     max_it=s.max_newton_iterations, on_singular=self.recontact_step)
         if not predict:  # the Uzawa re-solves: the joint bordered Newton from the converged state
-            return self.solver.solve(self._targets(kin), **tols)
+            return self.solver.solve(self._targets(kin), **tols, on_iterate=on_iterate)
         if self.force_control:
             return self._solve_force(kin, tols, F_scale)
         return self._solve_held(kin, tols, F_scale)
@@ -331,25 +337,59 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
     def _uzawa(self, kin: Kinematics, ramp, step_len, res):
         """Augmented-Lagrangian loop of the return map on a converged (sub)step (``contact.uzawa_iterations``).
 
-        Updates every contact tag's stick traction to the converged t_T and re-solves until the
-        stuck nodes' remaining motion max |Delta t| / k_t (mm) is below ``contact.uzawa_tol_mm``.
+        Moves every contact tag's stick traction towards the converged t_T (over-relaxed by
+        ``contact.uzawa_relaxation``) and re-solves until the stuck nodes' remaining motion
+        max |t_T - lambda| / k_t (mm) is below ``contact.uzawa_tol_mm``.
         Returns (last result, Newton iterations of the re-solves); a failed re-solve is returned
         for the caller's cut-back (``revert`` restores the committed traction).
         """
         c = self.cfg.contact
         n_it = 0
+        self.uzawa_counts["steps"] += 1
+        if c.uzawa_update == "in_newton":
+            return self._uzawa_in_newton(kin, ramp, step_len)
         for _ in range(c.uzawa_iterations):
-            change = max(st.augment() for st in self.friction_states.values()) / self.k_t
+            change = max(st.augment(c.uzawa_relaxation) for st in self.uzawa_states) / self.k_t
             self.last_stick_residual_mm = change
             if change <= c.uzawa_tol_mm:
-                for st in self.friction_states.values():
+                for st in self.uzawa_states:
                     st.undo_augment()  # the converged state solved with the previous multiplier
                 return res, n_it
+            self.uzawa_counts["updates"] += 1
             res = self.solve(kin, ramp, step_len, predict=False)
             n_it += res.iterations
             if not res.converged:
                 return res, n_it
         return res, n_it
+
+    def _uzawa_in_newton(self, kin: Kinematics, ramp, step_len):
+        """The Uzawa loop inside one joint bordered Newton (``contact.uzawa_update = "in_newton"``).
+
+        From the converged (sub)step the multiplier is updated (as in :meth:`_uzawa`) at every Newton
+        iterate within 100 x the Newton tolerances (``BorderedNewton.solve``'s ``on_iterate``), not
+        only at converged states: an update costs one Newton iteration instead of a re-solve
+        (inexact Uzawa; the fixed point is the same). The solve converges at an iterate where the
+        stuck nodes' remaining motion max |t_T - lambda| / k_t is below ``contact.uzawa_tol_mm``, or
+        after ``contact.uzawa_iterations`` updates. Returns (result, its Newton iterations).
+        """
+        c = self.cfg.contact
+        n_up = [0]
+
+        def update() -> bool:
+            if n_up[0] >= c.uzawa_iterations:
+                return False
+            change = max(st.augment(c.uzawa_relaxation) for st in self.uzawa_states) / self.k_t
+            self.last_stick_residual_mm = change
+            if change <= c.uzawa_tol_mm:
+                for st in self.uzawa_states:
+                    st.undo_augment()
+                return False
+            n_up[0] += 1
+            self.uzawa_counts["updates"] += 1
+            return True
+
+        res = self.solve(kin, ramp, step_len, predict=False, on_iterate=update)
+        return res, res.iterations
 
     def advance(self, target: Kinematics, ramp: float | None = None, before_commit=None):
         """Solve from the committed state to ``target`` with cut-backs; commit sub-steps.
@@ -367,7 +407,7 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
             sub = start.lerp(target, goal)
             res = self.solve(sub, ramp, step_len=goal - done)
             n_it += res.iterations
-            if res.converged and self.friction_states and self.cfg.contact.uzawa_iterations:
+            if res.converged and self.uzawa_states and self.cfg.contact.uzawa_iterations:
                 res, n_more = self._uzawa(sub, ramp, goal - done, res)
                 n_it += n_more
             if res.converged:
