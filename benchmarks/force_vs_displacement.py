@@ -26,11 +26,12 @@ and ISO 14243-1 with the iso14243_1_2009 restraint) on the deformable knee gait,
 = 2.5, J2 insert (the default material), ``gait.max_preconditioning_cycles = 2``. Reported: the AP / IE
 kinematics ranges, the backside micromotion (seed 3.3.1 points, cumulative per node), peak pressures, the
 largest equilibrium residuals and the simulate wall time; with ``--predict`` also ``tkrwear predict`` over
-1 Mc in two 0.5 Mc updates (the worn insert warm-started, AP / IE unknowns included) and its wear per surface.
+``--total-mc`` Mc (default 1) in 0.5 Mc updates (the worn insert warm-started, AP / IE unknowns included): wear
+per surface, the displacement / force ratios, and predict's cross-shear and sliding distance per surface.
 Writes benchmarks/out/force_vs_displacement_deformable.{csv,md}.
 
 Usage: ``python force_vs_displacement.py [N_FRAMES] [--worn]`` (default 24 frames), or
-``python force_vs_displacement.py --deformable [N_FRAMES] [--predict]``.
+``python force_vs_displacement.py --deformable [N_FRAMES] [--predict] [--total-mc MC]``.
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ CASES = {
 
 
 FAST_SETS = ('mesh.level="low"', 'material.name="rigid_j2rb"')
-FE_SETS = ("mesh.size_contact_mm=2.5", "gait.max_preconditioning_cycles=2", "wear.update_mc=0.5", "wear.total_mc=1.0")
+FE_SETS = ("mesh.size_contact_mm=2.5", "gait.max_preconditioning_cycles=2", "wear.update_mc=0.5")
 
 
 def run_case(name: str, waveform: str, restraint: str | None, n_frames: int, sets=FAST_SETS, prefix: str = "fvd_",
@@ -226,20 +227,35 @@ def fe_figures(res: dict) -> dict:
            "cycles_run": s["cycles_run"], "preconditioning_converged": s["preconditioning_converged"],
            "newton_iterations_last_cycle": sum(f["newton_iterations"] for f in fr), "simulate_s": res["t_sim"]}
     if "pred" in res:
+        total = res["pred"]["total_mc"]
         for surface in ("articular", "backside"):
             rows = [x for x in res["pred"]["intervals"] if x["surface"] == surface]
-            row[f"predict_1mc_{surface}_mm3"] = sum(x["predicted_mm3"] for x in rows)
+            row[f"predict_{total:g}mc_{surface}_mm3"] = sum(x["predicted_mm3"] for x in rows)
+            row[f"{surface}_mean_cross_shear_first_interval"] = rows[0]["mean_cross_shear"]
+            row[f"{surface}_sliding_distance_mm_first_interval"] = rows[0]["sliding_distance_mm"]
         row["predict_s"] = res["t_pred"]
     return row
 
 
-def main_deformable(n_frames: int, predict: bool) -> None:
+def ratio_rows(figs: dict) -> list[dict]:
+    """displacement / force ratios of the predicted wear per surface (the first case against the second)."""
+    (na, a), (nb, b) = list(figs.items())[:2]
+    out = []
+    for key in a:
+        if key.startswith("predict_") and key.endswith("_mm3") and isinstance(a[key], float) and \
+                isinstance(b.get(key), float) and b[key]:
+            out.append({"quantity": f"ratio displacement / force, {key}", na: "", nb: a[key] / b[key]})
+    return out
+
+
+def main_deformable(n_frames: int, predict: bool, total_mc: float = 1.0) -> None:
     import subprocess
 
     results, failed = {}, {}
     for name, (wf, rs) in FE_CASES.items():
         try:
-            results[name] = run_case(name, wf, rs, n_frames, FE_SETS, "fvd_fe_", predict)
+            results[name] = run_case(name, wf, rs, n_frames, (*FE_SETS, f"wear.total_mc={total_mc}"), "fvd_fe_",
+                                     predict)
         except subprocess.CalledProcessError as err:  # a stage stopped (e.g. a frame did not converge): say so
             failed[name] = f"failed: {' '.join(map(str, err.cmd[1:3]))} (see its summary.json)"
     figs = {name: fe_figures(r) for name, r in results.items()}
@@ -248,6 +264,8 @@ def main_deformable(n_frames: int, predict: bool) -> None:
     for name, msg in failed.items():
         figs[name] = {k: (msg if i == 0 else "") for i, k in enumerate(next(iter(figs.values())))}
     rows = [{"quantity": key, **{name: f.get(key, "") for name, f in figs.items()}} for key in next(iter(figs.values()))]
+    if not failed:
+        rows += ratio_rows(figs)
     OUT.mkdir(parents=True, exist_ok=True)
     kinematics_plot(results, OUT / "force_vs_displacement_deformable_kinematics.png",
                     "AMK, deformable J2 insert (coarse): ISO 14243-3 input against ISO 14243-1 solved")
@@ -258,14 +276,20 @@ def main_deformable(n_frames: int, predict: bool) -> None:
                  "over frames in contact (docs/knee_gait.md)",
                  "force control: AP and IE of the femur solved per frame with the applied AP force / IE torque, the "
                  "restraint and the contact (friction included); restraint values assumed (docs/loading.md)",
-                 "predict (if run): 1 Mc in 2 updates of 0.5 Mc, default wear laws (not identified)",
+                 f"predict (if run): {total_mc:g} Mc in updates of 0.5 Mc, creep on, default wear laws (energy_mo with "
+                 "the seed's printed parameters, not identified or calibrated: a level factor cancels in the ratios); "
+                 "cross-shear and sliding distance: predict's first interval (unworn insert)",
                  "kinematics plot: benchmarks/out/force_vs_displacement_deformable_kinematics.png"])
 
 
 if __name__ == "__main__":
     if "--deformable" in sys.argv:
-        nums = [a for a in sys.argv[1:] if a.isdigit()]
-        main_deformable(int(nums[0]) if nums else 12, "--predict" in sys.argv)
+        from _common import option
+
+        argv = sys.argv[1:]
+        total = float(option(argv, "--total-mc", "1.0"))
+        nums = [a for a in argv if a.isdigit()]
+        main_deformable(int(nums[0]) if nums else 12, "--predict" in argv, total)
     else:
         nums = [a for a in sys.argv[1:] if a.isdigit()]
         main(int(nums[0]) if nums else 24, "--worn" in sys.argv)
