@@ -135,8 +135,8 @@ class ForceControlSearch:
                           np.degrees(1.0) * max(r.ie_stiffness_nmm_per_deg, 1e-3 * F * width)])
         return np.diag(np.maximum(np.diag(J), k_min))
 
-    def _guide_box(self, kin: Kinematics):
-        """The bounds of the outer trials: a callable, trial x -> (lo, hi) in (t_y mm, psi rad).
+    def _guide_box(self, kin: Kinematics) -> tuple[np.ndarray, np.ndarray]:
+        """The bounds (lo, hi) of the outer trials in (t_y mm, psi rad).
 
         The fast path's solution of the (sub)step (``RigidGuide.solve`` from the committed pose: ``fc_reference``)
         plus and minus ``GUIDE_BOUND``; unbounded when there is no guide or its solve failed.
@@ -144,17 +144,15 @@ class ForceControlSearch:
         ref = None if self.guide is None else self.guide.solve(self.kin, kin, self.restraint)
         self.fc_reference = ref
         if ref is None:
-            lo, hi = np.full(2, -np.inf), np.full(2, np.inf)
-        else:
-            bound = np.array([GUIDE_BOUND[0], np.radians(GUIDE_BOUND[1])])
-            x_ref = RigidGuide.femur_unknowns(ref)
-            lo, hi = x_ref - bound, x_ref + bound
-        return lambda x_trial: (lo, hi)
+            return np.full(2, -np.inf), np.full(2, np.inf)
+        bound = np.array([GUIDE_BOUND[0], np.radians(GUIDE_BOUND[1])])
+        x_ref = RigidGuide.femur_unknowns(ref)
+        return x_ref - bound, x_ref + bound
 
     @staticmethod
     def _outer_step(J, g_h: np.ndarray, rho: float, x: np.ndarray, box):
         """The Newton step -J^-1 g_h from ``x``, scaled to at most rho ``FC_MAX_STEP`` and cut at the bounds
-        ``box(x + step)`` (:meth:`_guide_box`); a reason string when J is singular or missing or the bound stops
+        ``box`` = (lo, hi) (:meth:`_guide_box`); a reason string when J is singular or missing or the bound stops
         the step."""
         if J is None:
             return "no AP/IE tangent"
@@ -166,7 +164,7 @@ class ForceControlSearch:
             return "singular AP/IE secant"
         over = float(np.max(np.abs(step) / FC_MAX_STEP)) / rho
         step = step / over if over > 1.0 else step
-        lo, hi = box(x + step)
+        lo, hi = box
         clipped = np.clip(x + step, lo, hi) - x
         if np.all(np.abs(clipped) <= 1e-6 * np.abs(step)):
             return (f"AP/IE root beyond the rigid-body guide's bound ({GUIDE_BOUND[0]:g} mm, {GUIDE_BOUND[1]:g} deg "

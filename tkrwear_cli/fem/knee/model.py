@@ -349,13 +349,8 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         if c.uzawa_update == "in_newton":
             return self._uzawa_in_newton(kin, ramp, step_len)
         for _ in range(c.uzawa_iterations):
-            change = max(st.augment(c.uzawa_relaxation) for st in self.uzawa_states) / self.k_t
-            self.last_stick_residual_mm = change
-            if change <= c.uzawa_tol_mm:
-                for st in self.uzawa_states:
-                    st.undo_augment()  # the converged state solved with the previous multiplier
+            if not self._uzawa_update():
                 return res, n_it
-            self.uzawa_counts["updates"] += 1
             res = self.solve(kin, ramp, step_len, predict=False)
             n_it += res.iterations
             if not res.converged:
@@ -372,24 +367,31 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         stuck nodes' remaining motion max |t_T - lambda| / k_t is below ``contact.uzawa_tol_mm``, or
         after ``contact.uzawa_iterations`` updates. Returns (result, its Newton iterations).
         """
-        c = self.cfg.contact
         n_up = [0]
 
         def update() -> bool:
-            if n_up[0] >= c.uzawa_iterations:
-                return False
-            change = max(st.augment(c.uzawa_relaxation) for st in self.uzawa_states) / self.k_t
-            self.last_stick_residual_mm = change
-            if change <= c.uzawa_tol_mm:
-                for st in self.uzawa_states:
-                    st.undo_augment()
+            if n_up[0] >= self.cfg.contact.uzawa_iterations or not self._uzawa_update():
                 return False
             n_up[0] += 1
-            self.uzawa_counts["updates"] += 1
             return True
 
         res = self.solve(kin, ramp, step_len, predict=False, on_iterate=update)
         return res, res.iterations
+
+    def _uzawa_update(self) -> bool:
+        """One multiplier update of ``uzawa_states`` (over-relaxed by ``contact.uzawa_relaxation``): True, or False
+        with the update undone (the converged state was solved with the previous multiplier) when the stuck
+        nodes' remaining motion max |t_T - lambda| / k_t (mm, ``last_stick_residual_mm``) is already within
+        ``contact.uzawa_tol_mm``."""
+        c = self.cfg.contact
+        change = max(st.augment(c.uzawa_relaxation) for st in self.uzawa_states) / self.k_t
+        self.last_stick_residual_mm = change
+        if change <= c.uzawa_tol_mm:
+            for st in self.uzawa_states:
+                st.undo_augment()
+            return False
+        self.uzawa_counts["updates"] += 1
+        return True
 
     def advance(self, target: Kinematics, ramp: float | None = None, before_commit=None):
         """Solve from the committed state to ``target`` with cut-backs; commit sub-steps.
