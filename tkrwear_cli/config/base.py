@@ -47,6 +47,11 @@ class Section(BaseModel):
     #: old key name -> its name now; a file may use either, not both
     RENAMED: ClassVar[dict[str, str]] = {}
 
+    def is_default(self, key: str) -> bool:
+        """Whether field ``key`` holds its declared default (a dump / validate round trip keeps the defaults, so
+        this is how a setting counts as not given when a path that ignores it refuses it)."""
+        return getattr(self, key) == type(self).model_fields[key].default
+
     @model_validator(mode="before")
     @classmethod
     def _no_bool_for_number(cls, data):

@@ -144,7 +144,7 @@ class KneeRunConfig(KneeDesign):
         for key in (*RIGID_UNREAD, *(f"solver.{k}" for k in SolverSection.model_fields)):
             section, name = key.split(".")
             sec = getattr(self, section)
-            if getattr(sec, name) != type(sec).model_fields[name].default:
+            if not sec.is_default(name):
                 raise ValueError(f"{key} = {getattr(sec, name)!r}: the rigid-body fast path (material.name = "
                                  f"{self.material.name!r}) does not read it; remove the key or use a deformable "
                                  "material (e.g. 'j2')")

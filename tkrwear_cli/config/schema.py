@@ -138,7 +138,7 @@ class FrictionLawFields(Section):
         if self.friction_law == "return_map" and self.uzawa_iterations == 0:
             unused = (*unused, *self.UZAWA_KEYS)
         for key in unused:
-            if getattr(self, key) != type(self).model_fields[key].default:
+            if not self.is_default(key):
                 why = " without uzawa_iterations" if key in self.UZAWA_KEYS and self.friction_law != "regularised" \
                     and self.uzawa_iterations == 0 else ""
                 raise ValueError(f"contact.{key}: given, but contact.friction_law = {self.friction_law!r}{why} "

@@ -42,7 +42,8 @@ def check_solver_settings(cfg) -> None:
       plane and lock faces, the rigid-body fast path has no tray);
     * ``cad.femur_mesh``: honoured by the rigid-body fast path only (the deformable gait's femur is
       the analytic condyle pair);
-    * ``gait.stress_frames_percent`` (a list): the rigid-body fast path has no insert stress;
+    * ``gait.stress_frames_percent`` (a list): the rigid-body fast path has no insert stress.
+
     (The settings the fast path does not read, ``solver.*`` among them, are refused when the config is
     validated: ``config.knee.KneeRunConfig._rigid_path_settings``.)
 
