@@ -41,9 +41,10 @@ def test_console_script_size_guard_is_quick(tmp_path):
     assert wall < 20.0, wall  # interpreter start and imports included; the estimate itself is < 0.1 s
 
 
-def test_mpirun_predict_is_refused_with_one_line(runs):
+def test_mpirun_predict_on_the_rigid_fast_path_is_refused_with_one_line(runs):
+    """predict runs its FE gaits on the ranks; the rigid-body fast path is serial: one line, from rank 0."""
     assert_refused(_tk("predict", "--run", runs["knee"], launcher=(MPIRUN, "-n", "2")),
-                   ["tkrwear predict is serial", "without mpirun"])
+                   ["rigid-body fast path", "run `tkrwear predict` without mpirun"])
 
 
 def test_sigterm_during_simulate_leaves_a_failed_summary(runs, tmp_path):

@@ -79,9 +79,28 @@ def test_knee_gait_stage_on_two_ranks_matches_serial(tmp_path):
         assert np.array_equal(ta[oa], tb[ob])
         va, vb = ma.cell_data["von_mises_mpa"][0][oa], mb.cell_data["von_mises_mpa"][0][ob]
         assert np.allclose(vb, va, rtol=1e-5, atol=1e-6 * va.max())
-    # the gait state holds per-rank arrays: written for a serial run only (identify-k then recomputes)
-    assert (serial / "simulate/gait_state.pkl").is_file() and not (parallel / "simulate/gait_state.pkl").exists()
+    # the gait state holds per-rank arrays: the 2-rank file holds both ranks' parts, for a wear stage on 2 ranks
+    import pickle
+
+    with open(parallel / "simulate/gait_state.pkl", "rb") as f:
+        st = pickle.load(f)
+    assert st["mpi_ranks"] == 2 and len(st["rank_states"]) == 2
     assert not (parallel / "simulate.partial").exists()
+    # predict on 2 ranks: the unworn interval from the 2-rank simulate, the worn insert's gait distributed
+    # (warm-started from the ranks' states); the same interval volumes as the serial predict
+    pred = ["--set", "wear.total_mc=1.0", "--set", "wear.update_mc=0.5"]
+    subprocess.run([TKRWEAR, "predict", "--run", serial, *pred], check=True, env=env, capture_output=True)
+    res = subprocess.run([MPIRUN, "-n", "2", TKRWEAR, "predict", "--run", parallel, *pred], env=env,
+                         capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stderr[-3000:]
+    pa = json.loads((serial / "predict/summary.json").read_text())
+    pb = json.loads((parallel / "predict/summary.json").read_text())
+    assert len(pa["intervals"]) == len(pb["intervals"]) == 4  # 2 surfaces x 2 updates
+    for ra, rb in zip(pa["intervals"], pb["intervals"]):
+        assert (ra["surface"], ra["interval_start_mc"]) == (rb["surface"], rb["interval_start_mc"])
+        assert rb["predicted_mm3"] == pytest.approx(ra["predicted_mm3"], rel=1e-5), ra
+    assert [r["warm_started"] for r in pb["gait_runs"]] == [True]  # the worn insert started from the ranks' states
+    assert not (parallel / "predict.partial").exists()
 
 
 @pytest.mark.serial

@@ -89,10 +89,12 @@ def identify_k(run: Path = RUN,
 def predict(run: Path = RUN,
             measured: Optional[Path] = typer.Option(None, "--measured", help="compare with measured intervals"),
             set_: Optional[list[str]] = SET, params: Optional[list[Path]] = PARAMS):
-    """Wear (wear.law, default energy_mo) and creep with geometry updates; predicted interval volumes."""
+    """Wear (wear.law, default energy_mo) and creep with geometry updates; predicted interval volumes.
+
+    Runs its FE gait cycles in parallel under `mpirun -n N tkrwear predict --run DIR` (deformable solver).
+    """
     from tkrwear_cli.stages.predict import run_predict
 
-    require_serial("predict")
     with run_lock(run, "predict"):
         run_predict(run, measured, _with_params(params, set_))
 

@@ -184,20 +184,35 @@ def _control_meta(cfg, rows: list[dict]) -> dict:
                                   "fast path's solution (docs/knee_gait.md)"}
 
 
-def write_gait_state(folder: Path, chain: dict, ranks: int = 1) -> Path | None:
-    """``folder/gait_state.pkl`` from a ``knee_fields`` chain (FE only), for identify-k and predict.
+def write_gait_state(folder: Path, states: list) -> Path | None:
+    """``folder/gait_state.pkl`` from the ``knee_fields`` chain states of the ranks (FE only), for the wear stages.
 
-    Only for a serial run (``ranks == 1``): the state holds each rank's own part of the arrays,
-    and the wear stages run serially.
+    ``states``: ``chain["state"]`` of every rank, in rank order (one for a serial run). A serial
+    run's file holds its state; a run on N > 1 ranks holds ``{"mpi_ranks": N, "rank_states": [...]}``
+    (each rank's own part of the arrays), which only a wear stage on the same N ranks can use
+    (:func:`unworn_from_simulate`).
     """
-    if not chain or chain.get("state") is None or ranks != 1:
+    if not states or any(s is None for s in states):
         return None
     from tkrwear_cli.io.atomic import atomic_path
 
+    payload = states[0] if len(states) == 1 else {"mpi_ranks": len(states), "rank_states": list(states)}
     with atomic_path(Path(folder) / GAIT_STATE) as tmp:
         with open(tmp, "wb") as f:
-            pickle.dump(chain["state"], f, protocol=pickle.HIGHEST_PROTOCOL)
+            pickle.dump(payload, f, protocol=pickle.HIGHEST_PROTOCOL)
     return Path(folder) / GAIT_STATE
+
+
+def rank_state(payload, comm=None):
+    """This rank's gait state of a ``gait_state.pkl`` payload (:func:`write_gait_state`), or None when
+    the file was written on another number of ranks than ``comm`` (default ``MPI.COMM_WORLD``) has."""
+    if comm is None:
+        from mpi4py import MPI
+
+        comm = MPI.COMM_WORLD
+    if isinstance(payload, dict) and "rank_states" in payload:
+        return payload["rank_states"][comm.rank] if payload["mpi_ranks"] == comm.size else None
+    return payload if comm.size == 1 else None
 
 
 def read_fields(path: Path) -> dict:
@@ -212,7 +227,8 @@ def unworn_from_simulate(run_dir: Path, cfg):
     Reused by identify-k and predict for their first (unworn) interval when simulate ran the
     FE gait with the same material, gait, contact and solver sections (its manifest's config
     snapshot; the caller has verified the manifest's hashes). Saves one cold gait run and
-    lets the worn inserts start from the preconditioned state.
+    lets the worn inserts start from the preconditioned state. The state is this rank's: None also
+    when simulate ran on another number of MPI ranks than this process has.
     """
     from tkrwear_cli.config.load import config_to_dict
 
@@ -223,7 +239,9 @@ def unworn_from_simulate(run_dir: Path, cfg):
     now = config_to_dict(cfg)
     if any(snap.get(k) != now.get(k) for k in GAIT_SECTIONS):
         return None
-    fields = {surface: read_fields(sim / f"fields_{surface}.npz") for surface in ("articular", "backside")}
     with open(sim / GAIT_STATE, "rb") as f:
-        state = pickle.load(f)
+        state = rank_state(pickle.load(f))
+    if state is None:  # simulate ran on another number of MPI ranks
+        return None
+    fields = {surface: read_fields(sim / f"fields_{surface}.npz") for surface in ("articular", "backside")}
     return fields, json.loads((sim / "summary.json").read_text()), state

@@ -53,10 +53,12 @@ def _measured_means(measured_csv: Path | None) -> dict:
 
 def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list[str] | None = None,
                 progress=print) -> dict:
-    """Wear and creep with geometry updates for every condition; write ``DIR/predict/``."""
-    from tkrwear_cli.config.load import config_to_dict
-    from tkrwear_cli.loop.predictions import write_predictions
+    """Wear and creep with geometry updates for every condition; write ``DIR/predict/``.
 
+    Under ``mpirun -n N`` (deformable solver) the FE gait of every insert is distributed over the
+    ranks: rank 0 runs the wear loops and alone writes, the other ranks serve its gait runs
+    (:func:`serve_gait_runs`). The unworn interval comes from simulate when it ran on the same N.
+    """
     run_dir = Path(run_dir)
     man, sim_man = read_manifest(run_dir, "mesh"), read_manifest(run_dir, "simulate")
     cfg = upstream_config(run_dir, overrides or [])
@@ -73,6 +75,30 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
     if per < 1 or abs(per * w.update_mc - INTERVAL_MC) > 1e-9:
         raise TkrwearError(f"wear.update_mc = {w.update_mc} must divide the {INTERVAL_MC} Mc interval")
     k_by_surface = _identified_k(run_dir, cfg)
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+    if comm.size > 1 and cfg.material.is_rigid:
+        raise TkrwearError(f"{run_dir / 'mesh' / CONFIG_FILE}: material.name = {cfg.material.name!r} is the serial "
+                           f"rigid-body fast path: run `tkrwear predict` without mpirun")
+    if comm.size > 1:  # PETSc's initialisation (on the FE stack's import) is collective: every rank, before messages
+        import tkrwear_cli.fem.knee  # noqa: F401
+    if comm.rank != 0:
+        serve_gait_runs(run_dir, condition_configs(run_dir, cfg, overrides or []), comm)
+        return {}
+    try:
+        return _predict_rank0(run_dir, measured_csv, overrides, progress, man, sim_man, cfg, k_by_surface)
+    finally:
+        if comm.size > 1:
+            comm.bcast(("done",), root=0)
+
+
+def _predict_rank0(run_dir: Path, measured_csv, overrides, progress, man, sim_man, cfg, k_by_surface) -> dict:
+    """``run_predict`` on rank 0 (the only process of a serial run): the wear loops and the stage folder."""
+    from tkrwear_cli.config.load import config_to_dict
+    from tkrwear_cli.loop.predictions import write_predictions
+
+    w = cfg.wear
     t0 = time.perf_counter()
     progress(f"predict: {w.law}, {int(round(w.total_mc / w.update_mc))} geometry updates of {w.update_mc} Mc to "
              f"{w.total_mc} Mc, creep {'on' if w.creep else 'off'}, contact by {cfg.material.name}")
@@ -190,12 +216,22 @@ def _evolve_condition(run_dir: Path, cfg, k_by_surface, cond: str, progress, t0,
     w = cfg.wear
     intervals = uniform_intervals(w.update_mc, w.total_mc)
 
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+
     def simulate(msh):
         if cached is not None and Path(msh) == msh0:
+            if comm.size > 1:
+                comm.bcast(("cached", cond), root=0)
             chain["state"] = cached[2]
             meta.update({k: v for k, v in cached[1].items() if k != "frames"})
             return cached[0]
+        if comm.size > 1:
+            comm.bcast(("run", cond, str(msh)), root=0)
         fields, _, m = knee_fields(cfg, msh, chain=chain, progress=gp)
+        if comm.size > 1:  # every rank's warm-start state, saved with the loop's checkpoint
+            chain["rank_states"] = comm.gather(chain.get("state"), root=0)
         runs = meta.get("gait_runs", [])
         meta.update(m)
         meta["gait_runs"] = runs + [_gait_run(m)]
@@ -216,9 +252,41 @@ def _evolve_condition(run_dir: Path, cfg, k_by_surface, cond: str, progress, t0,
         progress(f"predict: condition '{cond}' resumed after {resumed['done_mc']:g} Mc ({ck.path})")
         chain.update(resumed["carry"]["chain"])
         meta.update(resumed["carry"]["meta"])
+        if comm.size > 1:
+            comm.bcast(("states", cond), root=0)
+            comm.scatter(chain.get("rank_states") or [None] * comm.size, root=0)
     records = evolve(msh0, simulate, law_factory(w, cfg.contact, k_by_surface), intervals,
                      ck.dir, creep=w.creep, progress=on_update, checkpoint=ck, carry={"chain": chain, "meta": meta})
     return records, meta
+
+
+def serve_gait_runs(run_dir: Path, conditions: dict, comm) -> None:
+    """Ranks > 0 of ``mpirun -n N tkrwear predict``: take part in every FE gait run rank 0 asks for.
+
+    Messages (``comm.bcast`` from rank 0): ``("run", condition, mesh)`` runs ``knee_fields`` (collective)
+    and gathers this rank's final state to rank 0; ``("cached", condition)`` takes this rank's state of
+    the simulate stage (rank 0 uses its fields); ``("states", condition)`` receives a resumed loop's state
+    by ``comm.scatter``; ``("done",)`` ends. A gait that does not converge (``TkrwearError``, on every rank
+    alike) fails rank 0's loop, which then sends ``"done"``; any other error ends this process (and mpirun's job).
+    """
+    from tkrwear_cli.stages.knee import knee_fields, unworn_from_simulate
+
+    chains = {c: {} for c in conditions}
+    while True:
+        msg = comm.bcast(None, root=0)
+        if msg[0] == "done":
+            return
+        cond = msg[1]
+        if msg[0] == "cached":
+            chains[cond]["state"] = unworn_from_simulate(run_dir, conditions[cond])[2]
+        elif msg[0] == "states":
+            chains[cond]["state"] = comm.scatter(None, root=0)
+        else:
+            try:
+                knee_fields(conditions[cond], Path(msg[2]), chain=chains[cond], progress=None)
+            except TkrwearError:  # a gait that did not converge stops every rank alike; rank 0 then sends "done"
+                continue
+            comm.gather(chains[cond].get("state"), root=0)
 
 
 def _gait_run(m: dict) -> dict:
@@ -235,7 +303,11 @@ def _loop_checkpoint(run_dir: Path, cfg, k_by_surface, cond: str):
     from tkrwear_cli.config.load import config_to_dict
     from tkrwear_cli.wear.evolution import LoopCheckpoint
 
-    key = restart_key(read_manifest(run_dir, "mesh"), config=config_to_dict(cfg), k=k_by_surface, condition=cond)
+    from mpi4py import MPI
+
+    ranks = {"mpi_ranks": MPI.COMM_WORLD.size} if MPI.COMM_WORLD.size > 1 else {}  # the carry's states are per rank
+    key = restart_key(read_manifest(run_dir, "mesh"), config=config_to_dict(cfg), k=k_by_surface, condition=cond,
+                      **ranks)
     return LoopCheckpoint(run_dir / PARTIAL / cond, key)
 
 

@@ -190,7 +190,9 @@ def _run_knee_stage(run_dir: Path, man: dict, cfg, overrides: list[str], progres
     ck = None if cfg.material.is_rigid else _gait_checkpoint(run_dir, man, cfg)
     if comm.rank != 0:
         try:
-            knee_fields(cfg, run_dir / "mesh" / MESH_FILE, checkpoint=ck, chain={})
+            chain = {}
+            knee_fields(cfg, run_dir / "mesh" / MESH_FILE, checkpoint=ck, chain=chain)
+            comm.gather(chain.get("state"), root=0)  # rank 0 writes every rank's state (gait_state.pkl)
         finally:
             comm.barrier()
         return {}
@@ -201,6 +203,8 @@ def _run_knee_stage(run_dir: Path, man: dict, cfg, overrides: list[str], progres
 
 
 def _knee_stage_rank0(run_dir, man, cfg, overrides, progress, ck, ranks: int) -> dict:
+    from mpi4py import MPI
+
     from tkrwear_cli.stages.knee import knee_fields
 
     with building(run_dir, "simulate") as tmp:
@@ -219,6 +223,7 @@ def _knee_stage_rank0(run_dir, man, cfg, overrides, progress, ck, ranks: int) ->
         try:
             fields, frames, meta = knee_fields(cfg, run_dir / "mesh" / MESH_FILE, progress=progress, checkpoint=ck,
                                                chain=chain)
+            states = [chain.get("state")] if ranks == 1 else MPI.COMM_WORLD.gather(chain.get("state"), root=0)
         except ConvergenceError as e:
             if ck is None or not ck.dir.is_dir() or not any(ck.dir.iterdir()):
                 raise  # nothing kept to continue from (the rigid fast path's frames are independent)
@@ -242,7 +247,7 @@ def _knee_stage_rank0(run_dir, man, cfg, overrides, progress, ck, ranks: int) ->
         summary["insert_stress"] = _insert_stress(tmp, cfg, stress, fields)
         from tkrwear_cli.stages.plots import knee_simulate_plots, solver_label
 
-        write_gait_state(tmp, chain, ranks)
+        write_gait_state(tmp, states)
 
         summary["plots"] = knee_simulate_plots(fields, frames, tmp, solver_label(cfg.material.name))
         write_json(tmp / SUMMARY, summary)
