@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 import subprocess
@@ -40,14 +41,25 @@ def mesh_and_simulate(config: Path, run: Path, mesh_set=(), sim_set=(), mpi: int
     return summary(run)
 
 
-def write_csv(path: Path, rows: list[dict], comments: list[str] = ()) -> None:
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename (a killed run
+    leaves either the old file or the new one, never half of one)."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", newline="") as f:
-        for c in comments:
-            f.write(f"# {c}\n")
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_csv(path: Path, rows: list[dict], comments: list[str] = ()) -> None:
+    """``rows`` as CSV with ``comments`` as leading ``#`` lines, written atomically."""
+    buf = io.StringIO(newline="")
+    for c in comments:
+        buf.write(f"# {c}\n")
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_text(path, buf.getvalue())
 
 
 def markdown_table(rows: list[dict], fmt: dict | None = None) -> str:
@@ -67,7 +79,7 @@ def write_tables(name: str, title: str, rows: list[dict], comments: list[str], f
     """``OUT/<name>.csv`` (comments as ``#`` lines) and ``OUT/<name>.md`` (title, bullets, table); print the md."""
     write_csv(OUT / f"{name}.csv", rows, comments)
     md = f"# {title}\n\n" + "\n".join(f"- {c}" for c in comments) + "\n\n" + markdown_table(rows, fmt)
-    (OUT / f"{name}.md").write_text(md)
+    atomic_write_text(OUT / f"{name}.md", md)
     print(md)
     return md
 

@@ -16,17 +16,25 @@ knee_micromotion.{csv,md,png}) or ``exact_stick`` (the return map with its Uzawa
 settings of :data:`LAWS`; writes knee_micromotion_exact_stick.{csv,md,png} and
 knee_micromotion_law_change.md, the change of every row against knee_micromotion.csv).
 
-Usage: ``python knee_micromotion.py [SIZE_CONTACT_MM] [--law regularised|exact_stick]``
+Resume: the rows already in the law's CSV with the same case key (:data:`KEY`: material, tray, pin,
+rail, femur ML, mesh size, law) are read back instead of rerun, and the tables are rewritten
+(atomically: temporary file and rename) after every case, so a killed run loses at most the row it
+was on. The last cycle's AP series of each row (the right panel of the plot) goes to
+``<name>_series.json`` beside the CSV; a row read back without one is left out of that panel.
+``--cases 7,9-13`` runs only those indices of :data:`CASES` (the table keeps every row it has).
+
+Usage: ``python knee_micromotion.py [SIZE_CONTACT_MM] [--law regularised|exact_stick] [--cases I,J-K]``
 (default 2.5 mm; the seed's mesh is 0.889 mm).
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import sys
 import time
 
-from _common import OUT, ROOT, RUNS, machine_note, option, write_tables
+from _common import OUT, ROOT, RUNS, atomic_write_text, machine_note, option, write_tables
 
 #: the friction laws of ``--law``: the contact settings each one adds (benchmarks/out/knee_friction_law.md)
 LAWS = {"regularised": {},
@@ -35,6 +43,13 @@ LAWS = {"regularised": {},
 #: the figures compared row by row between the laws (knee_micromotion_law_change.md)
 COMPARED = ("ap_max_medial_um", "ap_max_lateral_um", "ml_range_um", "ie_range_deg", "cumulative_peak_um",
             "cumulative_mean_um", "newton_iterations", "wall_s")
+
+#: the columns that identify a row of the table (a row with the same values is not rerun)
+KEY = ("material", "tray", "pin_clearance_mm", "rail_clearance_mm", "femur_ml", "size_contact_mm", "friction_law")
+#: the text columns of the table; the other columns are read back as numbers
+TEXT = ("source", "friction_law", "design", "material", "tray", "femur_ml")
+#: the integer columns of the table
+INTEGER = ("cycles", "newton_iterations", "dofs")
 
 #: (material, tray finish, pin clearance mm, rail clearance mm[, femur ML: free (default) | fixed])
 CASES = [
@@ -84,7 +99,8 @@ def run_case(material, finish, pin_c, rail_c, femur_ml="free", *, size_mm, desig
     c = res.cycles[-1]
     last = [r for r in res.records if r.cycle == c.cycle]
     tx = [r.ml_translation_mm for r in last]
-    return {"source": "tkrwear", "friction_law": law, "design": design, "interference_mm": cfg.lock.interference_mm, "material": material, "tray": finish, "femur_ml": femur_ml, "pin_clearance_mm": pin_c,
+    return {"source": "tkrwear", "friction_law": law, "design": design, "size_contact_mm": size_mm,
+            "interference_mm": cfg.lock.interference_mm, "material": material, "tray": finish, "femur_ml": femur_ml, "pin_clearance_mm": pin_c,
             "rail_clearance_mm": rail_c, "ap_max_medial_um": c.ap_max_medial_um, "ap_max_lateral_um": c.ap_max_lateral_um,
             "ml_range_um": c.ml_range_um, "ie_range_deg": c.ie_range_deg,
             "cumulative_peak_um": c.peak_cumulative_um, "cumulative_mean_um": c.mean_cumulative_um,
@@ -131,13 +147,18 @@ def plot(rows, meas, path):
     ax.grid(alpha=0.3)
     ax = axes[1]
     for r in rows:
-        if r["material"] == "j2" and r["femur_ml"] == "free" and r["pin_clearance_mm"] in (0.0, 0.2):
+        if r["material"] == "j2" and r["femur_ml"] == "free" and r["pin_clearance_mm"] in (0.0, 0.2) and \
+                r["rail_clearance_mm"] == 0.0 and "percent" in r:
             avg = [(a + b) / 2 for a, b in zip(r["series_medial_um"], r["series_lateral_um"])]
             ax.plot(r["percent"], avg, label=f"{r['tray']}, pin clearance {r['pin_clearance_mm']} mm")
+    if not ax.lines:
+        ax.text(0.5, 0.5, "no stored series for these rows\n(read back from a CSV written before\n"
+                "the _series.json sidecar; rerun them to plot)", ha="center", va="center", transform=ax.transAxes)
     ax.set_xlabel("gait cycle (%) [ISO 14243-3, approximate beyond 14 %]")
     ax.set_ylabel("average AP micromotion of the condyles (um)")
     ax.set_title("J2: average AP micromotion over the cycle (DiSilvestro Ti: about 0-70 um)", fontsize=9)
-    ax.legend(fontsize=7)
+    if ax.lines:
+        ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -170,11 +191,96 @@ def _num(v):
         return v
 
 
-def main(size_mm: float, law: str = "regularised"):
+def table_name(law: str) -> str:
+    """The file stem of the tables of ``law`` in ``benchmarks/out``."""
+    return "knee_micromotion" if law == "regularised" else f"knee_micromotion_{law}"
+
+
+def case_key(row: dict) -> tuple:
+    """The :data:`KEY` values of a row (numbers as floats), what decides that two rows are the same case."""
+    return tuple(float(row[k]) if k in ("pin_clearance_mm", "rail_clearance_mm", "size_contact_mm") else str(row[k])
+                 for k in KEY)
+
+
+def _typed(k, v):
+    if k in TEXT or v == "":
+        return v
+    return int(float(v)) if k in INTEGER else float(v)
+
+
+def read_rows(law: str) -> list[dict]:
+    """The model rows of the law's CSV (``[]`` if there is none), typed as :func:`run_case` returns them, with
+    their series from ``<name>_series.json`` where it has them.
+
+    A CSV written before the ``size_contact_mm`` column existed takes its size from the
+    ``# mesh size_contact_mm = ...`` comment (one size per file then).
+    """
+    path = OUT / f"{table_name(law)}.csv"
+    if not path.is_file():
+        return []
+    lines = path.read_text().splitlines()
+    size = next((float(ln.split("=")[1].split("(")[0]) for ln in lines
+                 if ln.startswith("#") and "size_contact_mm =" in ln), None)
     rows = []
-    for c in CASES:  # the tables after every case: a run cut short keeps the rows it has
+    for r in csv.DictReader(ln for ln in lines if not ln.startswith("#")):
+        if r["source"] != "tkrwear":
+            continue
+        r.setdefault("friction_law", law)
+        if not r.get("size_contact_mm"):  # the column where run_case puts it: after design
+            r = dict(sum(([(k, v), ("size_contact_mm", size)] if k == "design" else [(k, v)]
+                          for k, v in r.items()), []))
+        rows.append({k: _typed(k, v) for k, v in r.items()})
+    series_path = path.with_name(f"{table_name(law)}_series.json")
+    series = json.loads(series_path.read_text()) if series_path.is_file() else {}
+    for r in rows:
+        r.update(series.get(json.dumps(case_key(r)), {}))
+    return rows
+
+
+def select_cases(spec: str | None) -> list[int]:
+    """The :data:`CASES` indices of ``--cases`` (``"7,9-13"``; all of them if ``spec`` is None)."""
+    if spec is None:
+        return list(range(len(CASES)))
+    out = []
+    for part in spec.split(","):
+        a, _, b = part.partition("-")
+        out += range(int(a), int(b or a) + 1)
+    bad = [i for i in out if not 0 <= i < len(CASES)]
+    if bad:
+        raise SystemExit(f"--cases {spec!r}: indices {bad} not in 0..{len(CASES) - 1}")
+    return out
+
+
+def _ordered(rows: list[dict], size_mm: float, law: str) -> list[dict]:
+    """``rows`` in the order of :data:`CASES` (rows of no case last, in the order they came)."""
+    index = {case_key(dict(zip(("material", "tray", "pin_clearance_mm", "rail_clearance_mm", "femur_ml"),
+                                   (*c[:4], c[4] if len(c) > 4 else "free")),
+                               size_contact_mm=size_mm, friction_law=law)): i for i, c in enumerate(CASES)}
+    return sorted(rows, key=lambda r: index.get(case_key(r), len(CASES)))
+
+
+def main(size_mm: float, law: str = "regularised", cases: list[int] | None = None):
+    """Run the cases ``cases`` (indices of :data:`CASES`; all by default) not yet in the law's CSV at
+    ``size_mm`` and rewrite the tables after each one."""
+    rows = read_rows(law)
+    other = sorted({r["size_contact_mm"] for r in rows} - {size_mm})
+    if other:
+        raise SystemExit(f"{table_name(law)}.csv holds rows at size_contact_mm {other}, not {size_mm}: the tables "
+                         "keep one mesh size; move that file away to start a table at this size")
+    done = {case_key(r) for r in rows}
+    for i in (range(len(CASES)) if cases is None else cases):
+        c = CASES[i]
+        key = case_key(dict(zip(("material", "tray", "pin_clearance_mm", "rail_clearance_mm", "femur_ml"),
+                                (*c[:4], c[4] if len(c) > 4 else "free")), size_contact_mm=size_mm, friction_law=law))
+        if key in done:
+            print(f"case {i} {c}: in {table_name(law)}.csv, read back", flush=True)
+            continue
+        print(f"case {i} {c}: running", flush=True)
         rows.append(run_case(*c, size_mm=size_mm, law=law))
-        write(rows, size_mm, law)
+        done.add(key)
+        write(_ordered(rows, size_mm, law), size_mm, law)  # after every case: a run cut short keeps its rows
+    if rows:
+        write(_ordered(rows, size_mm, law), size_mm, law)
 
 
 def write(rows, size_mm: float, law: str):
@@ -188,8 +294,13 @@ def write(rows, size_mm: float, law: str):
                     "ml_range_um": m["ml_um"], "ie_range_deg": m["ie_deg"]})
         table.append(row)
     OUT.mkdir(parents=True, exist_ok=True)
-    name = "knee_micromotion" if law == "regularised" else f"knee_micromotion_{law}"
-    plot(rows, meas, OUT / f"{name}.png")
+    name = table_name(law)
+    series = {json.dumps(case_key(r)): {k: r[k] for k in ("series_medial_um", "series_lateral_um", "percent")}
+              for r in rows if "percent" in r}
+    atomic_write_text(OUT / f"{name}_series.json", json.dumps(series))
+    tmp_png = OUT / f".{name}.tmp.png"
+    plot(rows, meas, tmp_png)
+    tmp_png.replace(OUT / f"{name}.png")
     comments = [machine_note(), f"mesh size_contact_mm = {size_mm} (P1, {rows[0]['dofs']} DOFs)",
                 "assumptions: AMK dimensions (docs/geometry.md), ISO 14243-3 beyond 14 % (docs/loading.md), "
                 "lock clearances (not published for the AMK: a sweep, not a measurement)",
@@ -211,4 +322,5 @@ if __name__ == "__main__":
     law = option(argv, "--law", "regularised")
     if law not in LAWS:
         raise SystemExit(f"--law {law!r}: expected one of {', '.join(LAWS)}")
-    main(float(argv[0]) if argv else 2.5, law)
+    picked = select_cases(option(argv, "--cases", None))
+    main(float(argv[0]) if argv else 2.5, law, picked)
