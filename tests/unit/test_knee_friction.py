@@ -4,7 +4,8 @@ The written backside traction is the committed state of the forms (NumPy twin = 
 Coulomb's cone with both stuck and sliding nodes, and the state goes through a checkpoint. The
 Uzawa loop (``contact.uzawa_iterations``) removes the plain return map's elastic stick motion
 |t_T| / k_t: its stuck backside nodes slip less than the loop's tolerance per step, where the plain
-return map's slip by micrometres (a bound the plain law fails).
+return map's slip by micrometres (a bound the plain law fails); both multiplier updates (in-Newton
+and re-solve) do, and they give the same AP micromotion.
 """
 
 import numpy as np
@@ -84,20 +85,63 @@ def _stuck_slip_um(res, mu):
     return 1e3 * np.linalg.norm(b["slip_mm"], axis=2)[stuck], stuck
 
 
-def test_uzawa_removes_the_stuck_nodes_elastic_slip(run, mesh):
-    """The in-Newton Uzawa loop (the exact-stick settings of benchmarks/knee_micromotion.py); the
-    re-solve loop is checked on the Mindlin block (tests/scenario/test_mindlin.py)."""
-    model, plain = run
+@pytest.fixture(scope="module")
+def exact(mesh):
+    """The in-Newton Uzawa run (the exact-stick settings of benchmarks/knee_micromotion.py)."""
     cfg = _cfg(**UZAWA)
-    exact_model = KneeGaitModel(cfg, mesh)
-    exact = run_knee_gait(cfg, mesh, frames=FRAMES, cycles=1, model=exact_model)
-    assert exact.error is None
+    model = KneeGaitModel(cfg, mesh)
+    return model, run_knee_gait(cfg, mesh, frames=FRAMES, cycles=1, model=model)
+
+
+def _stuck_bound_um(res):
+    """Each (sub)step leaves a stuck node at most uzawa_tol_mm of motion; a frame has <= substeps of them."""
+    return 1e3 * UZAWA["uzawa_tol_mm"] * max(r.substeps for r in res.records)
+
+
+def test_uzawa_removes_the_stuck_nodes_elastic_slip(run, exact):
+    """The in-Newton Uzawa loop; the re-solve loop: the next test (and the Mindlin block,
+    tests/scenario/test_mindlin.py)."""
+    model, plain = run
+    exact_model, exact_res = exact
+    assert exact_res.error is None
     s_plain, stuck_plain = _stuck_slip_um(plain, model.mu_b)
-    s_exact, stuck_exact = _stuck_slip_um(exact, model.mu_b)
+    s_exact, stuck_exact = _stuck_slip_um(exact_res, model.mu_b)
     assert stuck_plain.sum() > 10 and stuck_exact.sum() > 10
-    # each (sub)step leaves a stuck node at most uzawa_tol_mm of motion; a frame has <= substeps of them
-    subs = max(r.substeps for r in exact.records)
-    bound_um = 1e3 * UZAWA["uzawa_tol_mm"] * subs
+    bound_um = _stuck_bound_um(exact_res)
     assert s_exact.max() <= bound_um
     assert s_plain.max() > 10 * bound_um  # the plain return map's elastic stick motion |t| / k_t
     assert exact_model.uzawa_counts["updates"] > 0
+
+
+#: |AP micromotion (re-solve) - AP micromotion (in-Newton)| per frame and condyle, um. Measured on these
+#: frames (2026-12-17): 5.7e-4 um medial, 2.7e-5 um lateral (the two loops stop at different iterates
+#: within uzawa_tol_mm of stick motion); the plain return map differs from the in-Newton run by
+#: 0.05-0.36 um, so this bound (17 x the measured gap) still tells the Uzawa fixed point from no loop
+RESOLVE_AP_TOL_UM = 0.01
+
+
+def test_resolve_uzawa_bounds_the_stuck_motion_and_matches_in_newton(run, exact, mesh):
+    """``contact.uzawa_update = "resolve"`` (the re-solve loop at converged (sub)steps) on the knee: its stuck
+    backside nodes move at most uzawa_tol_mm per (sub)step, as the in-Newton loop's, and the frames' AP
+    micromotion agrees with the in-Newton run's within RESOLVE_AP_TOL_UM."""
+    model, plain = run
+    cfg = _cfg(**{**UZAWA, "uzawa_update": "resolve"})
+    res_model = KneeGaitModel(cfg, mesh)
+    resolve = run_knee_gait(cfg, mesh, frames=FRAMES, cycles=1, model=res_model)
+    assert resolve.error is None and len(resolve.records) == len(FRAMES)
+    s_res, stuck_res = _stuck_slip_um(resolve, model.mu_b)
+    assert stuck_res.sum() > 10
+    assert s_res.max() <= _stuck_bound_um(resolve)
+    assert res_model.uzawa_counts["updates"] > 0
+    s_plain, _ = _stuck_slip_um(plain, model.mu_b)
+    assert s_plain.max() > 10 * _stuck_bound_um(resolve)  # the bound is not met without the loop
+    _, inn = exact
+    for side in ("medial", "lateral"):
+        a = np.array([getattr(r, f"ap_micromotion_{side}_um") for r in resolve.records])
+        b = np.array([getattr(r, f"ap_micromotion_{side}_um") for r in inn.records])
+        assert np.abs(a - b).max() <= RESOLVE_AP_TOL_UM, (side, a, b)
+    # the tolerance separates the loop's fixed point from the plain law's (its elastic stick motion)
+    gap_plain = max(np.abs(np.array([getattr(r, f"ap_micromotion_{s}_um") for r in plain.records])
+                           - np.array([getattr(r, f"ap_micromotion_{s}_um") for r in inn.records])).max()
+                    for s in ("medial", "lateral"))
+    assert gap_plain > 10 * RESOLVE_AP_TOL_UM
