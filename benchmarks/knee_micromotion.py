@@ -21,9 +21,10 @@ rail, femur ML, mesh size, law) are read back instead of rerun, and the tables a
 (atomically: temporary file and rename) after every case, so a killed run loses at most the row it
 was on. The last cycle's AP series of each row (the right panel of the plot) goes to
 ``<name>_series.json`` beside the CSV; a row read back without one is left out of that panel.
-``--cases 7,9-13`` runs only those indices of :data:`CASES` (the table keeps every row it has).
+``--cases 7,9-13`` runs only those indices of :data:`CASES` (the table keeps every row it has);
+``--rerun`` runs the selected cases even if the CSV has them, replacing their rows.
 
-Usage: ``python knee_micromotion.py [SIZE_CONTACT_MM] [--law regularised|exact_stick] [--cases I,J-K]``
+Usage: ``python knee_micromotion.py [SIZE_CONTACT_MM] [--law regularised|exact_stick] [--cases I,J-K] [--rerun]``
 (default 2.5 mm; the seed's mesh is 0.889 mm).
 """
 
@@ -251,33 +252,36 @@ def select_cases(spec: str | None) -> list[int]:
     return out
 
 
+def _key_of_case(c: tuple, size_mm: float, law: str) -> tuple:
+    """The :func:`case_key` of the :data:`CASES` entry ``c`` run at ``size_mm`` with ``law``."""
+    return case_key(dict(zip(("material", "tray", "pin_clearance_mm", "rail_clearance_mm", "femur_ml"),
+                             (*c[:4], c[4] if len(c) > 4 else "free")), size_contact_mm=size_mm, friction_law=law))
+
+
 def _ordered(rows: list[dict], size_mm: float, law: str) -> list[dict]:
     """``rows`` in the order of :data:`CASES` (rows of no case last, in the order they came)."""
-    index = {case_key(dict(zip(("material", "tray", "pin_clearance_mm", "rail_clearance_mm", "femur_ml"),
-                                   (*c[:4], c[4] if len(c) > 4 else "free")),
-                               size_contact_mm=size_mm, friction_law=law)): i for i, c in enumerate(CASES)}
+    index = {_key_of_case(c, size_mm, law): i for i, c in enumerate(CASES)}
     return sorted(rows, key=lambda r: index.get(case_key(r), len(CASES)))
 
 
-def main(size_mm: float, law: str = "regularised", cases: list[int] | None = None):
+def main(size_mm: float, law: str = "regularised", cases: list[int] | None = None, rerun: bool = False):
     """Run the cases ``cases`` (indices of :data:`CASES`; all by default) not yet in the law's CSV at
-    ``size_mm`` and rewrite the tables after each one."""
+    ``size_mm`` (with ``rerun``: also those that are, replacing their rows) and rewrite the tables after
+    each one."""
     rows = read_rows(law)
     other = sorted({r["size_contact_mm"] for r in rows} - {size_mm})
     if other:
         raise SystemExit(f"{table_name(law)}.csv holds rows at size_contact_mm {other}, not {size_mm}: the tables "
                          "keep one mesh size; move that file away to start a table at this size")
-    done = {case_key(r) for r in rows}
     for i in (range(len(CASES)) if cases is None else cases):
         c = CASES[i]
-        key = case_key(dict(zip(("material", "tray", "pin_clearance_mm", "rail_clearance_mm", "femur_ml"),
-                                (*c[:4], c[4] if len(c) > 4 else "free")), size_contact_mm=size_mm, friction_law=law))
-        if key in done:
+        key = _key_of_case(c, size_mm, law)
+        if not rerun and any(case_key(r) == key for r in rows):
             print(f"case {i} {c}: in {table_name(law)}.csv, read back", flush=True)
             continue
         print(f"case {i} {c}: running", flush=True)
-        rows.append(run_case(*c, size_mm=size_mm, law=law))
-        done.add(key)
+        new = run_case(*c, size_mm=size_mm, law=law)
+        rows = [r for r in rows if case_key(r) != key] + [new]
         write(_ordered(rows, size_mm, law), size_mm, law)  # after every case: a run cut short keeps its rows
     if rows:
         write(_ordered(rows, size_mm, law), size_mm, law)
@@ -323,4 +327,7 @@ if __name__ == "__main__":
     if law not in LAWS:
         raise SystemExit(f"--law {law!r}: expected one of {', '.join(LAWS)}")
     picked = select_cases(option(argv, "--cases", None))
-    main(float(argv[0]) if argv else 2.5, law, picked)
+    rerun = "--rerun" in argv
+    if rerun:
+        argv.remove("--rerun")
+    main(float(argv[0]) if argv else 2.5, law, picked, rerun)
