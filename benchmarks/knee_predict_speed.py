@@ -10,8 +10,10 @@ children), the 1-minute load average at the end and the headline results (AP mic
 cumulative backside micromotion, the interval volumes per surface). Writes
 benchmarks/out/knee_predict_speed.{csv,md}; nothing is asserted.
 
-Usage: ``python knee_predict_speed.py [--configs lu,frozen_lu_gmres] [low h2.5 ...]`` (``hX``:
-``mesh.size_contact_mm = X``)
+Usage: ``python knee_predict_speed.py [--configs lu,frozen_lu_gmres] [--ranks N] [--total-mc X] [low h2.5 ...]``
+(``hX``: ``mesh.size_contact_mm = X``). ``--ranks N`` runs simulate and predict under ``mpirun -n N`` (predict's
+unworn interval and warm starts then come from the N-rank simulate); ``--total-mc X`` predicts to X Mc instead of
+1 Mc. Either writes ``knee_predict_speed_<levels>_<N>ranks_<X>mc.{csv,md}`` instead of the default table.
 
 Before / after a code change (``--compare RUN --before CODE``): from the meshed run directory RUN (copied, its
 config kept: issue 13 used h 2.5 mm, J2, 24 frames, 0.5 Mc updates to 1.5 Mc), ``simulate`` and ``predict`` are run
@@ -44,27 +46,31 @@ def _sets(items):
     return [a for s in items for a in ("--set", s)]
 
 
-def main(levels, configs):
+def main(levels, configs, ranks: int = 1, total_mc: float = TOTAL_MC):
     rows = []
     for level in levels:
         for config in configs:
-            run = RUNS / f"knee_predict_{level}_{config}"
+            run = RUNS / f"knee_predict_{level}_{config}_{ranks}r"
             shutil.rmtree(run, ignore_errors=True)
             size = f"mesh.size_contact_mm={level[1:]}" if level.startswith("h") else f'mesh.level="{level}"'
             tkrwear("mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", run, "--set", size,
                     "--set", "gait.n_frames=50")
             print(f"knee_predict_speed: {level} {config} (load {os.getloadavg()[0]:.2f})", flush=True)
             t0 = time.perf_counter()
-            tkrwear("simulate", "--run", run, *_sets(CONFIGS[config]))
+            tkrwear("simulate", "--run", run, *_sets(CONFIGS[config]), mpi=ranks)
             t1 = time.perf_counter()
-            tkrwear("predict", "--run", run, "--set", f"wear.total_mc={TOTAL_MC}", "--set", f"wear.update_mc={UPDATE_MC}",
-                    *_sets(CONFIGS[config]))
+            rss_sim = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+            tkrwear("predict", "--run", run, "--set", f"wear.total_mc={total_mc}", "--set", f"wear.update_mc={UPDATE_MC}",
+                    *_sets(CONFIGS[config]), mpi=ranks)
             t2 = time.perf_counter()
             s, p = summary(run), summary(run, "predict")
             vols = {(x["surface"], x["interval_start_mc"]): x["predicted_mm3"] for x in p["intervals"]}
-            row = {"config": config, "level": level, "dofs": s.get("dofs"), "ranks": 1,
+            row = {"config": config, "level": level, "dofs": s.get("dofs"), "ranks": ranks, "total_mc": total_mc,
                    "simulate_s": t1 - t0, "predict_s": t2 - t1, "simulate_cycles": s.get("cycles_run"),
                    "simulate_newton_it": sum(c["newton_iterations"] for c in s.get("cycle_summaries", [])),
+                   "predict_gait_runs": len(p.get("gait_runs", [])),
+                   "predict_newton_it": sum(c["newton_iterations"] for g in p.get("gait_runs", []) for c in g["cycles"]),
+                   "peak_rss_simulate_mib": rss_sim,
                    "peak_rss_mib": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0,
                    "ap_micromotion_medial_um": s["ap_micromotion_medial_um"],
                    "cumulative_backside_max_um": s["cumulative_backside_max_um"]}
@@ -73,12 +79,15 @@ def main(levels, configs):
             row["load_1min"] = os.getloadavg()[0]
             rows.append(row)
     comments = [machine_note(),
-                f"AMK dovetail, J2, 50 frames per cycle; simulate, then predict to {TOTAL_MC} Mc in {UPDATE_MC} Mc "
-                "updates (energy_mo default law, creep per wear.creep), both surfaces; serial",
-                "peak_rss_mib: largest resident set of the stage processes so far in this benchmark (ru_maxrss of "
-                "the children: a running maximum over the rows)",
+                f"AMK dovetail, J2, 50 frames per cycle; simulate, then predict to {total_mc} Mc in {UPDATE_MC} Mc "
+                "updates (energy_mo default law, creep per wear.creep), both surfaces; "
+                + ("serial" if ranks == 1 else f"both stages under mpirun -n {ranks}"),
+                "peak_rss_simulate_mib / peak_rss_mib: largest resident set of one stage process (one rank under mpirun) "
+                "until the end of simulate / of predict (ru_maxrss of the children: a running maximum over the rows)",
                 "configs: lu = the shipped default; frozen_lu_gmres = solver.linear 'frozen_lu_gmres'"]
-    write_tables("knee_predict_speed", "Knee predict speed", rows, comments)
+    name = "knee_predict_speed" if (ranks, total_mc) == (1, TOTAL_MC) else \
+        f"knee_predict_speed_{'_'.join(levels)}_{ranks}ranks_{total_mc:g}mc"
+    write_tables(name, "Knee predict speed", rows, comments)
 
 
 #: a stage's per-frame progress line (``io/progress.GaitProgress``): stage, update, cycle, frame, Newton iterations
@@ -157,4 +166,6 @@ if __name__ == "__main__":
         compare(src, code)
         sys.exit(0)
     configs = option(args, "--configs", ",".join(CONFIGS)).split(",")
-    main(args or ["low"], configs)
+    ranks = int(option(args, "--ranks", "1"))
+    total = float(option(args, "--total-mc", str(TOTAL_MC)))
+    main(args or ["low"], configs, ranks, total)
