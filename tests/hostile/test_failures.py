@@ -100,10 +100,10 @@ def test_a_read_only_run_directory_is_one_line(runs, tmp_path, monkeypatch):
     assert not (run / "simulate").exists()
 
 
-@pytest.mark.parametrize("stage", ["identify-k", "mesh", "diagnose", "calibrate", "synth"])
+@pytest.mark.parametrize("stage", ["mesh", "diagnose", "calibrate", "synth"])
 def test_serial_stages_refuse_an_mpi_launcher(stage, runs, tmp_path, monkeypatch):
     monkeypatch.setenv("PMI_SIZE", "2")
-    extra = {"identify-k": ["--measured", "m.csv"], "diagnose": ["--measured", "m.csv"], "synth": ["--out", "s.csv"],
+    extra = {"diagnose": ["--measured", "m.csv"], "synth": ["--out", "s.csv"],
              "calibrate": ["--measured", "m.csv"]}.get(stage, [])
     args = ["mesh", small_block_toml(tmp_path), "--run", tmp_path / "r"] if stage == "mesh" else \
         [stage, "--run", runs["knee"], *extra]

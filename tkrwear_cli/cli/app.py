@@ -77,10 +77,12 @@ def identify_k(run: Path = RUN,
                jobs: Optional[int] = typer.Option(None, "--jobs", help="worker processes for the implants "
                                                   "(default: one per available core)"),
                set_: Optional[list[str]] = SET, params: Optional[list[Path]] = PARAMS):
-    """Archard factors k_A, k_B per implant and interval, iterated with the geometry update (seed Fig. 20)."""
+    """Archard factors k_A, k_B per implant and interval, iterated with the geometry update (seed Fig. 20).
+
+    Runs its FE gait cycles in parallel under `mpirun -n N tkrwear identify-k ...` (deformable solver).
+    """
     from tkrwear_cli.stages.identify_k import run_identify_k
 
-    require_serial("identify-k")
     with run_lock(run, "identify-k"):
         run_identify_k(run, measured, implant, _with_params(params, set_), jobs=jobs)
 

@@ -256,11 +256,11 @@ def mpi_size() -> int:
 
 def require_serial(stage: str) -> None:
     """Refuse a serial stage under ``mpirun -n N`` (N > 1): every rank would run the whole stage on
-    one run directory. Only ``simulate`` and ``predict`` are distributed."""
+    one run directory. ``simulate``, ``identify-k`` and ``predict`` are distributed."""
     n = mpi_size()
     if n > 1:
         raise TkrwearError(f"tkrwear {stage} is serial but runs under an MPI launcher with {n} processes; run it "
-                           f"without mpirun (simulate and predict are the stages that run in parallel)")
+                           f"without mpirun (simulate, identify-k and predict are the stages that run in parallel)")
 
 
 #: the upstream stages a stage holds a shared lock on while it runs: those it always reads (predict

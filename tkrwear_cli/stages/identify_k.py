@@ -46,30 +46,37 @@ def _targets(measured, implant: str) -> dict:
     return {implant: rows[implant]}
 
 
-def _implant_chain(cfg, run_dir: Path, imp: str, by_surface: dict, unworn: dict, tmp: Path, progress) -> list[dict]:
+def _implant_chain(cfg, run_dir: Path, imp: str, by_surface: dict, unworn: dict, tmp: Path, progress,
+                   ranks=None) -> list[dict]:
     """One implant's intervals through the wear loop of ``predict`` (``evolve``) with k matched per interval.
 
     The first interval uses ``unworn`` (fields, meta and gait state of the unworn insert);
     every worn insert continues from the previous one's gait state. No creep: the measured
     volumes are gravimetric. Saved after every interval in ``DIR/identify-k.partial/<implant>/``
     and resumed from there after a stop. Moves the worn meshes to ``tmp/worn/<implant>/worn_<j>.msh``
-    and returns the k rows.
+    and returns the k rows. ``ranks``: the ``GaitRanks`` of the gait runs (default: this process alone);
+    ``unworn["rank_states"]`` holds every rank's state of the unworn insert.
     """
     import shutil
 
-    from tkrwear_cli.stages.knee import gait_progress, knee_fields
+    from mpi4py import MPI
+
+    from tkrwear_cli.stages.gait_ranks import GaitRanks
+    from tkrwear_cli.stages.knee import gait_progress
     from tkrwear_cli.wear.evolution import evolve
     from tkrwear_cli.wear.identify import MatchedArchard, MatchedArchardParams
 
+    ranks = ranks or GaitRanks(MPI.COMM_SELF)
     t0 = time.perf_counter()
     msh0 = run_dir / "mesh" / MESH_FILE
-    chain, gaits = {"state": unworn.get("state")}, []
+    chain, gaits = {}, []
+    ranks.set_states(imp, chain, unworn.get("rank_states"))
 
     def simulate(msh):
         if Path(msh) == msh0:
             gaits.append({"cycles_run": unworn["meta"].get("cycles_run"), "wall_s": 0.0})
             return unworn["fields"]
-        fields, _, gait = knee_fields(cfg, msh, chain=chain, progress=gp)
+        fields, _, gait = ranks.run(imp, cfg, msh, chain, progress=gp)
         gaits.append(gait)
         return fields
 
@@ -95,6 +102,8 @@ def _implant_chain(cfg, run_dir: Path, imp: str, by_surface: dict, unworn: dict,
         shutil.rmtree(ck.dir, ignore_errors=True)
     else:
         chain.update(saved["carry"]["chain"])
+        if ranks.parallel:
+            ranks.set_states(imp, chain, chain.get("rank_states"))
         gaits.extend(saved["carry"]["gaits"])
         progress(f"  implant {imp}: resumed after {saved['done_mc']:g} Mc ({ck.path})")
     records = evolve(msh0, simulate, make_law, intervals, ck.dir, creep=False, progress=report, max_splits=0,
@@ -118,7 +127,11 @@ def _chain_checkpoint(run_dir: Path, cfg, imp: str, by_surface: dict):
     from tkrwear_cli.config.load import config_to_dict
     from tkrwear_cli.wear.evolution import LoopCheckpoint
 
-    key = restart_key(read_manifest(run_dir, "mesh"), config=config_to_dict(cfg), implant=imp, targets=by_surface)
+    from mpi4py import MPI
+
+    ranks = {"mpi_ranks": MPI.COMM_WORLD.size} if MPI.COMM_WORLD.size > 1 else {}  # the carry's states are per rank
+    key = restart_key(read_manifest(run_dir, "mesh"), config=config_to_dict(cfg), implant=imp, targets=by_surface,
+                      **ranks)
     return LoopCheckpoint(run_dir / PARTIAL / imp, key)
 
 
@@ -133,7 +146,8 @@ def _chain_worker(cfg, run_dir: Path, imp: str, by_surface: dict, unworn: dict, 
     return _implant_chain(cfg, run_dir, imp, by_surface, unworn, tmp, _print_prefixed(f"[implant {imp}] "))
 
 
-def run_chains(cfg, run_dir: Path, targets: dict, unworn: dict, tmp: Path, jobs: int, progress) -> list[dict]:
+def run_chains(cfg, run_dir: Path, targets: dict, unworn: dict, tmp: Path, jobs: int, progress,
+               ranks=None) -> list[dict]:
     """Every implant's chain, serially (``jobs`` = 1) or on ``jobs`` Dask worker processes.
 
     The chains are independent once the unworn interval is known, so they run side by side,
@@ -142,7 +156,8 @@ def run_chains(cfg, run_dir: Path, targets: dict, unworn: dict, tmp: Path, jobs:
     (:func:`tkrwear_cli.study.executor.dask_client`: a LocalCluster of serial worker processes,
     one BLAS thread each, outside any MPI launcher); rows come back in implant order, so the
     result does not depend on ``jobs``. Serial under mpirun and inside a Dask worker (a study's
-    case: the study already runs its cases side by side).
+    case: the study already runs its cases side by side); under mpirun each chain's gaits run on the
+    ranks (``ranks``, a ``GaitRanks``).
     """
     from mpi4py import MPI
 
@@ -150,7 +165,7 @@ def run_chains(cfg, run_dir: Path, targets: dict, unworn: dict, tmp: Path, jobs:
 
     items = [(cfg, run_dir, imp, by, unworn, tmp) for imp, by in targets.items()]
     if jobs <= 1 or len(items) <= 1 or MPI.COMM_WORLD.size > 1 or in_dask_worker():
-        return [r for it in items for r in _implant_chain(*it, progress)]
+        return [r for it in items for r in _implant_chain(*it, progress, ranks)]
     progress(f"identify-k: {len(items)} implants in {jobs} worker processes")
     with dask_client(workers=jobs, progress=progress) as client:
         shared = client.scatter([cfg, run_dir, unworn, tmp], broadcast=True)
@@ -164,10 +179,11 @@ def run_identify_k(run_dir: Path, measured_csv: Path, implant: str = "all", over
                    jobs: int | None = None) -> dict:
     """Run the stage (see the module docstring); ``jobs`` worker processes for the implants
     (default: one per available core, :func:`tkrwear_cli.study.executor.default_workers`)."""
+    from mpi4py import MPI
+
     from tkrwear_cli.io.measured import read_measured
+    from tkrwear_cli.stages.gait_ranks import GaitRanks, serve_gait_runs, start_ranks
     from tkrwear_cli.study.executor import default_workers
-    from tkrwear_cli.stages.knee import gait_progress, knee_fields, unworn_from_simulate
-    from tkrwear_cli.stages.plots import series_plot, solver_label
 
     run_dir, measured_csv = Path(run_dir), Path(measured_csv)
     man = read_manifest(run_dir, "mesh")
@@ -182,20 +198,45 @@ def run_identify_k(run_dir: Path, measured_csv: Path, implant: str = "all", over
     measured = read_measured(measured_csv)
     targets = _targets(measured, implant)
     jobs = default_workers(len(targets)) if jobs is None else jobs
+    comm = MPI.COMM_WORLD
+    if comm.size > 1 and cfg.material.is_rigid:
+        raise TkrwearError(f"{run_dir / 'mesh' / CONFIG_FILE}: material.name = {cfg.material.name!r} is the serial "
+                           f"rigid-body fast path: run `tkrwear identify-k` without mpirun")
+    start_ranks(comm)
+    if comm.rank != 0:
+        serve_gait_runs({key: cfg for key in (*targets, UNWORN)}, comm)
+        return {}
+    ranks = GaitRanks(comm)
+    try:
+        return _identify_rank0(run_dir, man, measured_csv, implant, cfg, targets, jobs, ranks, progress)
+    finally:
+        ranks.done()
+
+
+#: the gait-run key of the unworn insert's cycle (:mod:`~tkrwear_cli.stages.gait_ranks`), beside the implants'
+UNWORN = "unworn insert"
+
+
+def _identify_rank0(run_dir, man, measured_csv, implant, cfg, targets, jobs, ranks, progress) -> dict:
+    """``run_identify_k`` on rank 0 (the only process of a serial run); ``ranks``: its ``GaitRanks``."""
+    from tkrwear_cli.stages.gait_ranks import simulate_rank_states
+    from tkrwear_cli.stages.knee import gait_progress, unworn_from_simulate
+    from tkrwear_cli.stages.plots import series_plot, solver_label
+
     t0 = time.perf_counter()
-    unworn = {}  # the first interval's fields and gait state: the same unworn insert for every implant
+    unworn = {}  # the first interval's fields and gait states (every rank's): the same unworn insert for every implant
     cached = unworn_from_simulate(run_dir, cfg)
     if cached is not None:
-        unworn.update(fields=cached[0], meta=cached[1], state=cached[2])
+        unworn.update(fields=cached[0], meta=cached[1], rank_states=simulate_rank_states(run_dir, ranks.comm))
         progress("identify-k: unworn interval from the simulate stage (same gait configuration)")
     else:
         chain: dict = {}
-        fields, _, meta0 = knee_fields(cfg, run_dir / "mesh" / MESH_FILE, chain=chain,
-                                       progress=gait_progress(progress, cfg, label="identify-k unworn"))
-        unworn.update(fields=fields, meta=meta0, state=chain.get("state"))
+        fields, _, meta0 = ranks.run(UNWORN, cfg, run_dir / "mesh" / MESH_FILE, chain,
+                                     progress=gait_progress(progress, cfg, label="identify-k unworn"))
+        unworn.update(fields=fields, meta=meta0, rank_states=chain.get("rank_states", [chain.get("state")]))
     meta = unworn["meta"]
     with building(run_dir, "identify-k") as tmp:
-        rows = run_chains(cfg, run_dir, targets, unworn, tmp, jobs, progress)
+        rows = run_chains(cfg, run_dir, targets, unworn, tmp, jobs, progress, ranks)
         with open(tmp / "k_table.csv", "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(rows[0]))
             w.writeheader()

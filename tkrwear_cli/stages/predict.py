@@ -25,6 +25,7 @@ from tkrwear_cli.stages.common import SUMMARY, building, input_records, read_man
 from tkrwear_cli.stages.runconfig import CONFIG_FILE, MESH_FILE
 from tkrwear_cli.stages.runconfig import upstream_config, with_overrides
 from tkrwear_cli.io.measured import PE_DENSITY_MG_PER_MM3
+from tkrwear_cli.stages.gait_ranks import GaitRanks, serve_gait_runs, start_ranks
 from tkrwear_cli.wear.evolution import interval_rows, wear_rates
 from tkrwear_cli.wear.factory import law_factory
 
@@ -81,20 +82,21 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
     if comm.size > 1 and cfg.material.is_rigid:
         raise TkrwearError(f"{run_dir / 'mesh' / CONFIG_FILE}: material.name = {cfg.material.name!r} is the serial "
                            f"rigid-body fast path: run `tkrwear predict` without mpirun")
-    if comm.size > 1:  # PETSc's initialisation (on the FE stack's import) is collective: every rank, before messages
-        import tkrwear_cli.fem.knee  # noqa: F401
+    start_ranks(comm)
     if comm.rank != 0:
-        serve_gait_runs(run_dir, condition_configs(run_dir, cfg, overrides or []), comm)
+        serve_gait_runs(condition_configs(run_dir, cfg, overrides or []), comm)
         return {}
+    ranks = GaitRanks(comm)
     try:
-        return _predict_rank0(run_dir, measured_csv, overrides, progress, man, sim_man, cfg, k_by_surface)
+        return _predict_rank0(run_dir, measured_csv, overrides, progress, man, sim_man, cfg, k_by_surface, ranks)
     finally:
-        if comm.size > 1:
-            comm.bcast(("done",), root=0)
+        ranks.done()
 
 
-def _predict_rank0(run_dir: Path, measured_csv, overrides, progress, man, sim_man, cfg, k_by_surface) -> dict:
-    """``run_predict`` on rank 0 (the only process of a serial run): the wear loops and the stage folder."""
+def _predict_rank0(run_dir: Path, measured_csv, overrides, progress, man, sim_man, cfg, k_by_surface,
+                   ranks) -> dict:
+    """``run_predict`` on rank 0 (the only process of a serial run): the wear loops and the stage folder;
+    ``ranks``: the ``GaitRanks`` that runs every FE gait."""
     from tkrwear_cli.config.load import config_to_dict
     from tkrwear_cli.loop.predictions import write_predictions
 
@@ -112,7 +114,7 @@ def _predict_rank0(run_dir: Path, measured_csv, overrides, progress, man, sim_ma
         for cond, cfg_c in conditions.items():
             if len(conditions) > 1:
                 progress(f"predict: condition '{cond}'")
-            records, meta_c = _evolve_condition(run_dir, cfg_c, k_by_surface, cond, progress, t0, gp)
+            records, meta_c = _evolve_condition(run_dir, cfg_c, k_by_surface, cond, progress, t0, gp, ranks)
             records = _move_worn(records, run_dir / PARTIAL / cond, tmp / "worn" / cond)
             meta = meta if cond != "default" else meta_c
             all_records[cond] = records
@@ -201,13 +203,15 @@ def _band(measured_csv: Path, pred_table, tmp: Path, progress) -> dict:
     return band
 
 
-def _evolve_condition(run_dir: Path, cfg, k_by_surface, cond: str, progress, t0, gp):
+def _evolve_condition(run_dir: Path, cfg, k_by_surface, cond: str, progress, t0, gp, ranks):
     """The wear loop of one condition: the unworn interval from simulate where it matches, every worn
     insert warm-started from the last (same topology). Saved after every update in
     ``DIR/predict.partial/<cond>/`` and resumed from there after a stop. Returns the update records
     and the solver meta. ``gp``: the stage's ``GaitProgress`` (its expected runs drop by the updates
-    that need no gait run here)."""
-    from tkrwear_cli.stages.knee import knee_fields, unworn_from_simulate
+    that need no gait run here); ``ranks``: the ``GaitRanks`` of the gait runs (every rank's warm-start
+    state is carried in ``chain["rank_states"]`` and saved with the loop)."""
+    from tkrwear_cli.stages.gait_ranks import simulate_rank_states
+    from tkrwear_cli.stages.knee import unworn_from_simulate
     from tkrwear_cli.wear.evolution import evolve, uniform_intervals
 
     chain, meta = {}, {}
@@ -216,22 +220,12 @@ def _evolve_condition(run_dir: Path, cfg, k_by_surface, cond: str, progress, t0,
     w = cfg.wear
     intervals = uniform_intervals(w.update_mc, w.total_mc)
 
-    from mpi4py import MPI
-
-    comm = MPI.COMM_WORLD
-
     def simulate(msh):
         if cached is not None and Path(msh) == msh0:
-            if comm.size > 1:
-                comm.bcast(("cached", cond), root=0)
-            chain["state"] = cached[2]
+            ranks.set_states(cond, chain, simulate_rank_states(run_dir, ranks.comm))
             meta.update({k: v for k, v in cached[1].items() if k != "frames"})
             return cached[0]
-        if comm.size > 1:
-            comm.bcast(("run", cond, str(msh)), root=0)
-        fields, _, m = knee_fields(cfg, msh, chain=chain, progress=gp)
-        if comm.size > 1:  # every rank's warm-start state, saved with the loop's checkpoint
-            chain["rank_states"] = comm.gather(chain.get("state"), root=0)
+        fields, _, m = ranks.run(cond, cfg, msh, chain, progress=gp)
         runs = meta.get("gait_runs", [])
         meta.update(m)
         meta["gait_runs"] = runs + [_gait_run(m)]
@@ -252,41 +246,11 @@ def _evolve_condition(run_dir: Path, cfg, k_by_surface, cond: str, progress, t0,
         progress(f"predict: condition '{cond}' resumed after {resumed['done_mc']:g} Mc ({ck.path})")
         chain.update(resumed["carry"]["chain"])
         meta.update(resumed["carry"]["meta"])
-        if comm.size > 1:
-            comm.bcast(("states", cond), root=0)
-            comm.scatter(chain.get("rank_states") or [None] * comm.size, root=0)
+        if ranks.parallel:
+            ranks.set_states(cond, chain, chain.get("rank_states"))
     records = evolve(msh0, simulate, law_factory(w, cfg.contact, k_by_surface), intervals,
                      ck.dir, creep=w.creep, progress=on_update, checkpoint=ck, carry={"chain": chain, "meta": meta})
     return records, meta
-
-
-def serve_gait_runs(run_dir: Path, conditions: dict, comm) -> None:
-    """Ranks > 0 of ``mpirun -n N tkrwear predict``: take part in every FE gait run rank 0 asks for.
-
-    Messages (``comm.bcast`` from rank 0): ``("run", condition, mesh)`` runs ``knee_fields`` (collective)
-    and gathers this rank's final state to rank 0; ``("cached", condition)`` takes this rank's state of
-    the simulate stage (rank 0 uses its fields); ``("states", condition)`` receives a resumed loop's state
-    by ``comm.scatter``; ``("done",)`` ends. A gait that does not converge (``TkrwearError``, on every rank
-    alike) fails rank 0's loop, which then sends ``"done"``; any other error ends this process (and mpirun's job).
-    """
-    from tkrwear_cli.stages.knee import knee_fields, unworn_from_simulate
-
-    chains = {c: {} for c in conditions}
-    while True:
-        msg = comm.bcast(None, root=0)
-        if msg[0] == "done":
-            return
-        cond = msg[1]
-        if msg[0] == "cached":
-            chains[cond]["state"] = unworn_from_simulate(run_dir, conditions[cond])[2]
-        elif msg[0] == "states":
-            chains[cond]["state"] = comm.scatter(None, root=0)
-        else:
-            try:
-                knee_fields(conditions[cond], Path(msg[2]), chain=chains[cond], progress=None)
-            except TkrwearError:  # a gait that did not converge stops every rank alike; rank 0 then sends "done"
-                continue
-            comm.gather(chains[cond].get("state"), root=0)
 
 
 def _gait_run(m: dict) -> dict:
