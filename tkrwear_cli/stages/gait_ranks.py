@@ -82,16 +82,21 @@ def serve_gait_runs(configs: dict, comm) -> None:
 def simulate_rank_states(run_dir: Path, comm) -> list | None:
     """Every rank's final gait state of the simulate stage (``gait_state.pkl``), or None when simulate
     wrote none or ran on another number of ranks than ``comm`` has. Read on rank 0."""
-    from tkrwear_cli.stages.knee import GAIT_STATE
+    from tkrwear_cli.stages.knee import GAIT_STATE, rank_states
 
     path = Path(run_dir) / "simulate" / GAIT_STATE
     if not path.is_file():
         return None
     with open(path, "rb") as f:
-        payload = pickle.load(f)
-    if isinstance(payload, dict) and "rank_states" in payload:
-        return list(payload["rank_states"]) if payload["mpi_ranks"] == comm.size else None
-    return [payload] if comm.size == 1 else None
+        return rank_states(pickle.load(f), comm.size)
+
+
+def rank_key() -> dict:
+    """The part of a wear loop's restart key that says how many ranks its carried states are split over
+    (empty for a serial run, whose keys it leaves as they were)."""
+    from mpi4py import MPI
+
+    return {"mpi_ranks": MPI.COMM_WORLD.size} if MPI.COMM_WORLD.size > 1 else {}
 
 
 def start_ranks(comm) -> None:

@@ -203,16 +203,12 @@ def write_gait_state(folder: Path, states: list) -> Path | None:
     return Path(folder) / GAIT_STATE
 
 
-def rank_state(payload, comm=None):
-    """This rank's gait state of a ``gait_state.pkl`` payload (:func:`write_gait_state`), or None when
-    the file was written on another number of ranks than ``comm`` (default ``MPI.COMM_WORLD``) has."""
-    if comm is None:
-        from mpi4py import MPI
-
-        comm = MPI.COMM_WORLD
+def rank_states(payload, ranks: int) -> list | None:
+    """Every rank's state of a ``gait_state.pkl`` payload (:func:`write_gait_state`), or None when the
+    file was written on another number of ranks than ``ranks``."""
     if isinstance(payload, dict) and "rank_states" in payload:
-        return payload["rank_states"][comm.rank] if payload["mpi_ranks"] == comm.size else None
-    return payload if comm.size == 1 else None
+        return list(payload["rank_states"]) if payload["mpi_ranks"] == ranks else None
+    return [payload] if ranks == 1 else None
 
 
 def read_fields(path: Path) -> dict:
@@ -239,9 +235,12 @@ def unworn_from_simulate(run_dir: Path, cfg):
     now = config_to_dict(cfg)
     if any(snap.get(k) != now.get(k) for k in GAIT_SECTIONS):
         return None
+    from mpi4py import MPI
+
     with open(sim / GAIT_STATE, "rb") as f:
-        state = rank_state(pickle.load(f))
-    if state is None:  # simulate ran on another number of MPI ranks
+        states = rank_states(pickle.load(f), MPI.COMM_WORLD.size)
+    if states is None:  # simulate ran on another number of MPI ranks
         return None
+    state = states[MPI.COMM_WORLD.rank]
     fields = {surface: read_fields(sim / f"fields_{surface}.npz") for surface in ("articular", "backside")}
     return fields, json.loads((sim / "summary.json").read_text()), state

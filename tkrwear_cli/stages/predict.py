@@ -267,11 +267,10 @@ def _loop_checkpoint(run_dir: Path, cfg, k_by_surface, cond: str):
     from tkrwear_cli.config.load import config_to_dict
     from tkrwear_cli.wear.evolution import LoopCheckpoint
 
-    from mpi4py import MPI
+    from tkrwear_cli.stages.gait_ranks import rank_key
 
-    ranks = {"mpi_ranks": MPI.COMM_WORLD.size} if MPI.COMM_WORLD.size > 1 else {}  # the carry's states are per rank
     key = restart_key(read_manifest(run_dir, "mesh"), config=config_to_dict(cfg), k=k_by_surface, condition=cond,
-                      **ranks)
+                      **rank_key())
     return LoopCheckpoint(run_dir / PARTIAL / cond, key)
 
 
