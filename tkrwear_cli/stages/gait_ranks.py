@@ -55,6 +55,19 @@ class GaitRanks:
             self.comm.bcast(("done",), root=0)
 
 
+def on_ranks(comm, configs: dict, rank0):
+    """A wear stage's body under ``comm``: ``rank0(ranks)`` on rank 0 with its :class:`GaitRanks` (``"done"`` is
+    sent after it, however it ends) and :func:`serve_gait_runs` of ``configs`` on the other ranks (they return {})."""
+    if comm.rank != 0:
+        serve_gait_runs(configs, comm)
+        return {}
+    ranks = GaitRanks(comm)
+    try:
+        return rank0(ranks)
+    finally:
+        ranks.done()
+
+
 def serve_gait_runs(configs: dict, comm) -> None:
     """Ranks > 0: take part in every FE gait run rank 0 asks for (module docstring) until ``"done"``.
 
@@ -99,7 +112,14 @@ def rank_key() -> dict:
     return {"mpi_ranks": MPI.COMM_WORLD.size} if MPI.COMM_WORLD.size > 1 else {}
 
 
-def start_ranks(comm) -> None:
-    """Before the first message: PETSc's initialisation (on the FE stack's first import) is collective."""
-    if comm.size > 1:
-        import tkrwear_cli.fem.knee  # noqa: F401
+def start_ranks(comm, stage: str, run_dir: Path, cfg) -> None:
+    """Before the first message: refuse the serial rigid-body fast path under mpirun (one line, every rank
+    alike), then PETSc's initialisation (on the FE stack's first import), which is collective."""
+    if comm.size == 1:
+        return
+    if cfg.material.is_rigid:
+        from tkrwear_cli.stages.runconfig import CONFIG_FILE
+
+        raise TkrwearError(f"{Path(run_dir) / 'mesh' / CONFIG_FILE}: material.name = {cfg.material.name!r} is the "
+                           f"serial rigid-body fast path: run `tkrwear {stage}` without mpirun")
+    import tkrwear_cli.fem.knee  # noqa: F401

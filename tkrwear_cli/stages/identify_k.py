@@ -181,7 +181,7 @@ def run_identify_k(run_dir: Path, measured_csv: Path, implant: str = "all", over
     from mpi4py import MPI
 
     from tkrwear_cli.io.measured import read_measured
-    from tkrwear_cli.stages.gait_ranks import GaitRanks, serve_gait_runs, start_ranks
+    from tkrwear_cli.stages.gait_ranks import on_ranks, start_ranks
     from tkrwear_cli.study.executor import default_workers
 
     run_dir, measured_csv = Path(run_dir), Path(measured_csv)
@@ -198,18 +198,10 @@ def run_identify_k(run_dir: Path, measured_csv: Path, implant: str = "all", over
     targets = _targets(measured, implant)
     jobs = default_workers(len(targets)) if jobs is None else jobs
     comm = MPI.COMM_WORLD
-    if comm.size > 1 and cfg.material.is_rigid:
-        raise TkrwearError(f"{run_dir / 'mesh' / CONFIG_FILE}: material.name = {cfg.material.name!r} is the serial "
-                           f"rigid-body fast path: run `tkrwear identify-k` without mpirun")
-    start_ranks(comm)
-    if comm.rank != 0:
-        serve_gait_runs({key: cfg for key in (*targets, UNWORN)}, comm)
-        return {}
-    ranks = GaitRanks(comm)
-    try:
-        return _identify_rank0(run_dir, man, measured_csv, implant, cfg, targets, jobs, ranks, progress)
-    finally:
-        ranks.done()
+    start_ranks(comm, "identify-k", run_dir, cfg)
+    return on_ranks(comm, {key: cfg for key in (*targets, UNWORN)},
+                    lambda ranks: _identify_rank0(run_dir, man, measured_csv, implant, cfg, targets, jobs, ranks,
+                                                  progress))
 
 
 #: the gait-run key of the unworn insert's cycle (:mod:`~tkrwear_cli.stages.gait_ranks`), beside the implants'

@@ -25,7 +25,7 @@ from tkrwear_cli.stages.common import SUMMARY, building, input_records, read_man
 from tkrwear_cli.stages.runconfig import CONFIG_FILE, MESH_FILE
 from tkrwear_cli.stages.runconfig import upstream_config, with_overrides
 from tkrwear_cli.io.measured import PE_DENSITY_MG_PER_MM3
-from tkrwear_cli.stages.gait_ranks import GaitRanks, serve_gait_runs, start_ranks
+from tkrwear_cli.stages.gait_ranks import on_ranks, start_ranks
 from tkrwear_cli.wear.evolution import interval_rows, wear_rates
 from tkrwear_cli.wear.factory import law_factory
 
@@ -58,7 +58,7 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
 
     Under ``mpirun -n N`` (deformable solver) the FE gait of every insert is distributed over the
     ranks: rank 0 runs the wear loops and alone writes, the other ranks serve its gait runs
-    (:func:`serve_gait_runs`). The unworn interval comes from simulate when it ran on the same N.
+    (:func:`~tkrwear_cli.stages.gait_ranks.serve_gait_runs`). The unworn interval comes from simulate when it ran on the same N.
     """
     run_dir = Path(run_dir)
     man, sim_man = read_manifest(run_dir, "mesh"), read_manifest(run_dir, "simulate")
@@ -79,18 +79,10 @@ def run_predict(run_dir: Path, measured_csv: Path | None = None, overrides: list
     from mpi4py import MPI
 
     comm = MPI.COMM_WORLD
-    if comm.size > 1 and cfg.material.is_rigid:
-        raise TkrwearError(f"{run_dir / 'mesh' / CONFIG_FILE}: material.name = {cfg.material.name!r} is the serial "
-                           f"rigid-body fast path: run `tkrwear predict` without mpirun")
-    start_ranks(comm)
-    if comm.rank != 0:
-        serve_gait_runs(condition_configs(run_dir, cfg, overrides or []), comm)
-        return {}
-    ranks = GaitRanks(comm)
-    try:
-        return _predict_rank0(run_dir, measured_csv, overrides, progress, man, sim_man, cfg, k_by_surface, ranks)
-    finally:
-        ranks.done()
+    start_ranks(comm, "predict", run_dir, cfg)
+    return on_ranks(comm, condition_configs(run_dir, cfg, overrides or []),
+                    lambda ranks: _predict_rank0(run_dir, measured_csv, overrides, progress, man, sim_man, cfg,
+                                                 k_by_surface, ranks))
 
 
 def _predict_rank0(run_dir: Path, measured_csv, overrides, progress, man, sim_man, cfg, k_by_surface,
