@@ -107,3 +107,13 @@ def insert_mesh(tmp_path_factory, cfg, name="insert.msh"):
     path = tmp_path_factory.mktemp("insert") / name
     build_insert(cfg, path)
     return path
+
+
+#: the test files that take longest (serial + 2-rank knee runs): collected first, so that pytest-xdist's
+#: ``--dist loadfile`` (which hands files out in collection order) starts them early instead of leaving one of
+#: them alone on a worker at the end of the suite
+LONGEST_FIRST = ("test_mpi.py",)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    items.sort(key=lambda item: 0 if item.path.name in LONGEST_FIRST else 1)  # stable: the rest keep their order
