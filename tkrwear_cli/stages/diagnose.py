@@ -111,7 +111,7 @@ def _kinematic_conditions(run_dir: Path, man: dict, rows, progress) -> dict:
 
     def volumes(c):
         cached = unworn_from_simulate(run_dir, c)
-        chain = {"state": cached[2]} if cached is not None else None
+        chain = {"state": cached[2][0]} if cached is not None else None  # serial: one state
         fields, _, _ = knee_fields(c, msh, chain=chain, progress=None)
         law = law_factory(c.wear, c.contact, k)
         return {s: frozen_interval_volume_mm3(law(s), f, 0.5e6) for s, f in fields.items()

@@ -8,7 +8,7 @@ ranks answer in :func:`serve_gait_runs`. Each loop (a predict condition, an iden
 * ``("run", key, mesh)``: ``knee_fields`` on the mesh with the key's chain (collective), then every
   rank's final state gathered on rank 0 (``chain["rank_states"]``, saved with the loop's checkpoint);
 * ``("states", key)``: set the key's warm-start state from ``comm.scatter`` (the simulate stage's
-  states, another key's, or a resumed checkpoint's);
+  states of ``knee.unworn_from_simulate``, the unworn run's, or a resumed checkpoint's);
 * ``("done",)``: the stage ended (normally or not).
 
 A gait that does not converge raises the same ``TkrwearError`` on every rank: the serving ranks wait
@@ -17,7 +17,6 @@ for rank 0's next message, which ends the loop and sends ``"done"``.
 
 from __future__ import annotations
 
-import pickle
 from pathlib import Path
 
 from tkrwear_cli.errors import TkrwearError
@@ -90,18 +89,6 @@ def serve_gait_runs(configs: dict, comm) -> None:
         except TkrwearError:  # on every rank alike; rank 0's loop ends and sends "done"
             continue
         comm.gather(chain.get("state"), root=0)
-
-
-def simulate_rank_states(run_dir: Path, comm) -> list | None:
-    """Every rank's final gait state of the simulate stage (``gait_state.pkl``), or None when simulate
-    wrote none or ran on another number of ranks than ``comm`` has. Read on rank 0."""
-    from tkrwear_cli.stages.knee import GAIT_STATE, rank_states
-
-    path = Path(run_dir) / "simulate" / GAIT_STATE
-    if not path.is_file():
-        return None
-    with open(path, "rb") as f:
-        return rank_states(pickle.load(f), comm.size)
 
 
 def rank_key() -> dict:

@@ -210,7 +210,6 @@ UNWORN = "unworn insert"
 
 def _identify_rank0(run_dir, man, measured_csv, implant, cfg, targets, jobs, ranks, progress) -> dict:
     """``run_identify_k`` on rank 0 (the only process of a serial run); ``ranks``: its ``GaitRanks``."""
-    from tkrwear_cli.stages.gait_ranks import simulate_rank_states
     from tkrwear_cli.stages.knee import gait_progress, unworn_from_simulate
     from tkrwear_cli.stages.plots import series_plot, solver_label
 
@@ -218,7 +217,7 @@ def _identify_rank0(run_dir, man, measured_csv, implant, cfg, targets, jobs, ran
     unworn = {}  # the first interval's fields and gait states (every rank's): the same unworn insert for every implant
     cached = unworn_from_simulate(run_dir, cfg)
     if cached is not None:
-        unworn.update(fields=cached[0], meta=cached[1], rank_states=simulate_rank_states(run_dir, ranks.comm))
+        unworn.update(fields=cached[0], meta=cached[1], rank_states=cached[2])
         progress("identify-k: unworn interval from the simulate stage (same gait configuration)")
     else:
         chain: dict = {}

@@ -223,8 +223,9 @@ def unworn_from_simulate(run_dir: Path, cfg):
     Reused by identify-k and predict for their first (unworn) interval when simulate ran the
     FE gait with the same material, gait, contact and solver sections (its manifest's config
     snapshot; the caller has verified the manifest's hashes). Saves one cold gait run and
-    lets the worn inserts start from the preconditioned state. The state is this rank's: None also
-    when simulate ran on another number of MPI ranks than this process has.
+    lets the worn inserts start from the preconditioned state. Returns (fields, summary, every
+    rank's state in rank order: one for a serial run); read on rank 0. None also when simulate ran
+    on another number of MPI ranks than this process has.
     """
     from tkrwear_cli.config.load import config_to_dict
 
@@ -241,6 +242,5 @@ def unworn_from_simulate(run_dir: Path, cfg):
         states = rank_states(pickle.load(f), MPI.COMM_WORLD.size)
     if states is None:  # simulate ran on another number of MPI ranks
         return None
-    state = states[MPI.COMM_WORLD.rank]
     fields = {surface: read_fields(sim / f"fields_{surface}.npz") for surface in ("articular", "backside")}
-    return fields, json.loads((sim / "summary.json").read_text()), state
+    return fields, json.loads((sim / "summary.json").read_text()), states

@@ -202,7 +202,6 @@ def _evolve_condition(run_dir: Path, cfg, k_by_surface, cond: str, progress, t0,
     and the solver meta. ``gp``: the stage's ``GaitProgress`` (its expected runs drop by the updates
     that need no gait run here); ``ranks``: the ``GaitRanks`` of the gait runs (every rank's warm-start
     state is carried in ``chain["rank_states"]`` and saved with the loop)."""
-    from tkrwear_cli.stages.gait_ranks import simulate_rank_states
     from tkrwear_cli.stages.knee import unworn_from_simulate
     from tkrwear_cli.wear.evolution import evolve, uniform_intervals
 
@@ -214,7 +213,7 @@ def _evolve_condition(run_dir: Path, cfg, k_by_surface, cond: str, progress, t0,
 
     def simulate(msh):
         if cached is not None and Path(msh) == msh0:
-            ranks.set_states(cond, chain, simulate_rank_states(run_dir, ranks.comm))
+            ranks.set_states(cond, chain, cached[2])
             meta.update({k: v for k, v in cached[1].items() if k != "frames"})
             return cached[0]
         fields, _, m = ranks.run(cond, cfg, msh, chain, progress=gp)
