@@ -61,11 +61,12 @@ def test_deformable_knee_gait_through_the_cli(tmp_path):
     # predict on the J2 fields: both surfaces worn, volume accounting, worn inserts chained
     pr = tk("predict", "--run", r, "--measured", early, "--set", "wear.update_mc=0.5",
             "--set", "wear.total_mc=1.0")
-    frames = re.findall(r"predict update 1/1 cycle \d frame +(\d+)/12 .* left ~(.+?) \(cycle\), ~(\d+) s \(predict\)",
+    frames = re.findall(r"predict update 1/1 cycle \d frame +(\d+)/12 .* left ~(.+?) \(cycle\), ~(.+?) \(predict\)",
                         pr.stdout)
     assert [f[0] for f in frames[:12]] == [str(k) for k in range(1, 13)], pr.stdout
-    # the cycle's time left reaches 0 at its last frame; the stage's shrinks (it counts 2 cycles per gait run)
-    assert frames[11][1] == "0 s" and int(frames[11][2]) < int(frames[0][2]), frames
+    # the cycle's time left reaches 0 at its last frame; the stage's shrinks (it counts 2 cycles per gait run;
+    # on a loaded machine it reads "1 min 00 s", io/progress.format_duration)
+    assert frames[11][1] == "0 s" and _seconds(frames[11][2]) < _seconds(frames[0][2]), frames
     p = json.loads((r / "predict/summary.json").read_text())
     for surface in ("articular", "backside"):
         rows = [x for x in p["intervals"] if x["surface"] == surface]
@@ -97,3 +98,11 @@ def test_deformable_knee_gait_through_the_cli(tmp_path):
         vol = sum(float(u["wear_volume_depth_mm3"]) for u in upd if float(u["end_mc"]) == 0.5 * k)
         assert float((pd["wear_depth_mm"] * pd["nodal_area_mm2"]).sum()) == pytest.approx(vol, rel=1e-9)
         assert pd["max_pressure_mpa"][fb["node_ids"]].max() > 0  # the backside's pressure is there
+
+
+def _seconds(text: str) -> int:
+    """Seconds of a duration printed by ``io.progress.format_duration`` ("42 s", "3 min 05 s", "1 h 02 min")."""
+    unit = {"h": 3600, "min": 60, "s": 1}
+    parts = re.findall(r"(\d+) (h|min|s)\b", text)
+    assert parts and " ".join(f"{n} {u}" for n, u in parts) == text.strip(), text
+    return sum(int(n) * unit[u] for n, u in parts)
