@@ -153,3 +153,28 @@ def test_knee_config_refuses_the_return_map_on_the_rigid_path_and_unused_setting
     for law in ("regularised", "return_map"):
         cfg = amk_config(contact={"friction_law": law})
         assert KneeRunConfig.model_validate(cfg.model_dump()) == cfg
+
+
+def test_knee_config_takes_a_friction_law_per_surface_and_refuses_what_no_law_reads():
+    from conftest import amk_config
+
+    hybrid = {"friction_law": "return_map", "articular_friction_law": "regularised"}
+    c = amk_config(contact=hybrid).contact
+    assert (c.friction_law, c.articular_law) == ("return_map", "regularised")
+    assert amk_config(contact={"friction_law": "return_map"}).contact.articular_law == "return_map"
+    # the articular surface's regularised law reads the slip regularisation; the return map alone does not
+    assert amk_config(contact={**hybrid, "slip_regularisation_mm": 2e-4}).contact.slip_regularisation_mm == 2e-4
+    assert amk_config(contact={"friction_law": "regularised", "articular_friction_law": "return_map",
+                               "tangential_stiffness_factor": 0.1}).contact.articular_law == "return_map"
+    with pytest.raises(ValueError, match="tangential_stiffness_factor: given, but contact.friction_law = "
+                                         "'regularised' does not use it"):
+        amk_config(contact={"articular_friction_law": "regularised", "tangential_stiffness_factor": 0.1})
+    with pytest.raises(ValueError, match="uzawa_tol_mm: given, but contact.friction_law = 'regularised' and "
+                                         "contact.articular_friction_law = 'return_map' without uzawa_iterations"):
+        amk_config(contact={"articular_friction_law": "return_map", "uzawa_tol_mm": 1e-4})
+    with pytest.raises(ValueError, match="articular_friction_law = 'return_map': the rigid-body fast path"):
+        amk_config(material={"name": "rigid_j2rb"}, contact={"articular_friction_law": "return_map"})
+    with pytest.raises(ValueError, match="uzawa_surfaces = 'tray': the tray's law contact.friction_law = "
+                                         "'regularised' has no stick traction"):
+        amk_config(contact={"articular_friction_law": "return_map", "uzawa_iterations": 3,
+                            "uzawa_surfaces": "tray"})

@@ -145,3 +145,38 @@ def test_resolve_uzawa_bounds_the_stuck_motion_and_matches_in_newton(run, exact,
                            - np.array([getattr(r, f"ap_micromotion_{s}_um") for r in inn.records])).max()
                     for s in ("medial", "lateral"))
     assert gap_plain > 10 * RESOLVE_AP_TOL_UM
+
+
+
+#: |AP micromotion (articular regularised) - AP micromotion (return map on both)| per frame and condyle, um, both
+#: with the tray's in-Newton Uzawa loop. Measured on these frames (2026-12-23): 0.035 um medial, 0.040 um lateral
+#: (of 0.6-10.6 um); the articular law moves the backside's AP motion by less than 0.4 %
+HYBRID_AP_TOL_UM = 0.1
+
+
+def test_exact_stick_on_the_tray_with_the_regularised_law_on_the_articular_surface(run, exact, mesh):
+    """``contact.articular_friction_law = "regularised"`` beside the tray's return map + Uzawa: the condyles carry
+    no friction state (the smooth law), the stuck backside nodes still move at most uzawa_tol_mm per (sub)step,
+    and AP micromotion stays within HYBRID_AP_TOL_UM of the return map on both surfaces."""
+    model, _ = run
+    cfg = _cfg(**UZAWA, articular_friction_law="regularised")
+    hyb_model = KneeGaitModel(cfg, mesh)
+    tray_tags = {int(p.acts_on) for p in hyb_model.tray_pieces}
+    assert set(hyb_model.friction_states) == set(exact[0].friction_states) & tray_tags
+    assert set(hyb_model.friction_states) and not {int(c.acts_on) for c in hyb_model.condyles} & \
+        set(hyb_model.friction_states)
+    hyb = run_knee_gait(cfg, mesh, frames=FRAMES, cycles=1, model=hyb_model)
+    assert hyb.error is None and len(hyb.records) == len(FRAMES)
+    s_h, stuck_h = _stuck_slip_um(hyb, model.mu_b)
+    assert stuck_h.sum() > 10 and s_h.max() <= _stuck_bound_um(hyb)
+    assert hyb_model.uzawa_counts["updates"] > 0
+    # the articular traction is the regularised law's: strictly below mu p (the return map's sliding nodes are at it)
+    a = hyb.fields["articular"]
+    p, t = a["pressure_mpa"][-1], np.linalg.norm(a["shear_traction_mpa"][-1], axis=1)
+    on = p > 0
+    assert on.sum() > 5 and (t[on] < model.mu_a * p[on]).all()
+    _, inn = exact
+    for side in ("medial", "lateral"):
+        h = np.array([getattr(r, f"ap_micromotion_{side}_um") for r in hyb.records])
+        e = np.array([getattr(r, f"ap_micromotion_{side}_um") for r in inn.records])
+        assert np.abs(h - e).max() <= HYBRID_AP_TOL_UM, (side, h, e)

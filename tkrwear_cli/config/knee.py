@@ -85,6 +85,30 @@ class KneeContactSection(FrictionLawFields):
                                             "size_contact_mm (N/mm^3)")
     slip_regularisation_mm: float = Field(1e-4, gt=0, le=0.1, description="regularised law: slip at which the "
                                           "friction reaches 71 % of mu p")
+    articular_friction_law: Literal["regularised", "return_map"] | None = Field(
+        None, description="the friction law of the articular contact (femur on insert); None: contact.friction_law "
+        "(both surfaces). 'regularised' with friction_law = 'return_map' keeps exact stick on the tray only, "
+        "where the insert sticks, and the cheaper smooth law on the articular surface, which slides")
+
+    def laws_in_use(self) -> dict:
+        """The friction law of the tray contact (``friction_law``) and of the articular contact."""
+        out = {"friction_law": self.friction_law}
+        if self.articular_friction_law is not None:
+            out["articular_friction_law"] = self.articular_friction_law
+        return out
+
+    def check_law_keys(self, rigid_material: str | None = None) -> None:
+        """As :meth:`FrictionLawFields.check_law_keys`; also refuse the Uzawa loop on the tray
+        (``uzawa_surfaces = "tray"``) when the tray's law has no stick traction to update."""
+        super().check_law_keys(rigid_material)
+        if self.uzawa_iterations > 0 and self.uzawa_surfaces == "tray" and self.friction_law != "return_map":
+            raise ValueError(f"contact.uzawa_surfaces = 'tray': the tray's law contact.friction_law = "
+                             f"{self.friction_law!r} has no stick traction to update; expected 'return_map'")
+
+    @property
+    def articular_law(self) -> str:
+        """The friction law of the articular contact: ``articular_friction_law``, else ``friction_law``."""
+        return self.articular_friction_law or self.friction_law
     @property
     def backside_friction(self) -> float:
         return TRAY_FRICTION[self.tray_finish]

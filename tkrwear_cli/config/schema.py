@@ -128,21 +128,28 @@ class FrictionLawFields(Section):
         "makes exact: all, or the tray's (backside and lock; the articular ones keep the plain return map, a stuck "
         "node moving <= mu p / k_t; knee only)")
 
+    def laws_in_use(self) -> dict:
+        """The friction law of each contact surface, by the key that sets it (here ``friction_law`` alone)."""
+        return {"friction_law": self.friction_law}
+
     def check_law_keys(self, rigid_material: str | None = None) -> None:
-        """Raise ``ValueError`` naming a key given with a non-default value that ``friction_law`` ignores, or
-        the return map with ``rigid_material`` (the name of a rigid-body material: only the regularised law)."""
-        if rigid_material is not None and self.friction_law == "return_map":
-            raise ValueError(f"contact.friction_law = 'return_map': the rigid-body fast path (material.name = "
-                             f"{rigid_material!r}) has only the regularised law; expected 'regularised'")
-        unused = self.LAW_IGNORES[self.friction_law]
-        if self.friction_law == "return_map" and self.uzawa_iterations == 0:
-            unused = (*unused, *self.UZAWA_KEYS)
-        for key in unused:
+        """Raise ``ValueError`` naming a key given with a non-default value that no law in use reads
+        (:meth:`laws_in_use`), or the return map with ``rigid_material`` (the name of a rigid-body material:
+        only the regularised law)."""
+        laws = self.laws_in_use()
+        for setting, law in laws.items():
+            if rigid_material is not None and law == "return_map":
+                raise ValueError(f"contact.{setting} = 'return_map': the rigid-body fast path (material.name = "
+                                 f"{rigid_material!r}) has only the regularised law; expected 'regularised'")
+        uses_uzawa = "return_map" in laws.values() and self.uzawa_iterations > 0
+        said = " and ".join(f"contact.{k} = {v!r}" for k, v in laws.items() if k == "friction_law" or
+                            v != laws["friction_law"])
+        for key in set.intersection(*(set(self.LAW_IGNORES[law]) for law in laws.values())) | \
+                (set() if uses_uzawa else set(self.UZAWA_KEYS)):
             if not self.is_default(key):
-                why = " without uzawa_iterations" if key in self.UZAWA_KEYS and self.friction_law != "regularised" \
+                why = " without uzawa_iterations" if key in self.UZAWA_KEYS and "return_map" in laws.values() \
                     and self.uzawa_iterations == 0 else ""
-                raise ValueError(f"contact.{key}: given, but contact.friction_law = {self.friction_law!r}{why} "
-                                 "does not use it")
+                raise ValueError(f"contact.{key}: given, but {said}{why} does not use it")
 
 
 class ContactSection(FrictionLawFields):

@@ -2,8 +2,9 @@
 
 Penalty contact with vertex quadrature on the contact facets, active below a gap of ``G_ACT``,
 Coulomb friction on the slip increment since the last converged (sub)step by the law
-``contact.friction_law`` (regularised, or the return map whose committed traction is the
-model's ``friction_states``, one per contact tag; :mod:`tkrwear_cli.contact.friction`).
+``contact.friction_law`` on the tray and ``contact.articular_friction_law`` (default: the same) on the
+condyles: regularised, or the return map whose committed traction is the model's ``friction_states``,
+one per contact tag (:mod:`tkrwear_cli.contact.friction`).
 ``build_forms`` gives the weak residual, its Jacobian and the border terms of the bordered
 Newton on (u, d_medial, d_lateral, t_x) and, under ISO 14243-1 force control, the femur's AP
 translation and IE rotation (:func:`build_forms`).
@@ -91,7 +92,8 @@ def build_forms(model, ft) -> KneeForms:
     ``qm``, ``condyles`` and ``tray_pieces``, the pose constants (``c_psi, c_phi, c_ty`` now and
     ``c_psi0, c_phi0, c_ty0`` at the last converged state), the border unknowns ``c_par`` and
     ``c_par0``, the interference ramp ``c_ramp``, ``interference``, ``k_n``, ``mu_a``, ``mu_b``,
-    ``eps``, the friction law (``friction_law``, ``k_t``, ``friction_states`` by facet tag), ``x_load``,
+    ``eps``, the friction laws (``friction_law`` of the tray, ``articular_law``, ``k_t``,
+    ``friction_states`` by facet tag), ``x_load``,
     ``z_load`` and ``force_control``; ``ft`` are the facet tags. Binds the friction states' commit
     expressions; changes nothing else on the model.
 
@@ -140,7 +142,7 @@ def build_forms(model, ft) -> KneeForms:
         g, n = cond.gap_ufl(X, psi, model.c_phi, ty, dvar[j], tx)
         xi = cond.to_femur_ufl(X, psi, model.c_phi, ty, dvar[j], tx)
         dc = X - cond.to_world_ufl(xi, psi0, model.c_phi0, ty0, model.c_par0[j], tx0)
-        t = _penalty_traction(g, n, u, u_old, dc, model.k_n, mu_a, eps, model.friction_law, model.k_t,
+        t = _penalty_traction(g, n, u, u_old, dc, model.k_n, mu_a, eps, model.articular_law, model.k_t,
                               model.friction_states.get(int(cond.acts_on)))
         tn = _penalty_traction(g, n, u, u_old, dc, model.k_n, 0.0, eps)  # normal part (outputs)
         F_c = F_c - ufl.inner(t, v) * dsj

@@ -55,9 +55,9 @@ class Measures:
     def start_cycle_reference(self):
         self._u_ref = (self._sample(self.s_back, self.u), self._sample(self.s_per, self.u))
 
-    def _law(self, mu):
-        """The contact law of the forms with friction coefficient ``mu``."""
-        return contact_law(self.k_n, mu, self.eps, self.friction_law, self.k_t)
+    def _law(self, mu, law):
+        """The contact law ``law`` of the forms with friction coefficient ``mu``."""
+        return contact_law(self.k_n, mu, self.eps, law, self.k_t)
 
     def frame_fields(self, kin_start: Kinematics, par_start, u_art0, u_back0):
         """Nodal fields of the frame (rank 0, else None) and the micromotion measures.
@@ -81,14 +81,14 @@ class Measures:
         # articular: each node against the nearer condyle
         X = self.s_art.points_mm + ua
         best = None
-        law_a = self._law(self.mu_a)
+        law_a = self._law(self.mu_a, self.articular_law)
         for j, cond in enumerate(self.condyles):
             pose_new = self.pose(self.kin, j)
             pose_old = self.pose(kin_start, j, par_start)
             dc = cond.rigid_increment_np(X, pose_old, pose_new)
             gap = lambda Y, pose_new=pose_new, cond=cond: cond.gap_np(Y, *pose_new)  # noqa: E731
             st = list(law_a.nodal_state(X, ua - u_art0, gap, dc))
-            if stateful:
+            if stateful and t_art[j] is not None:
                 pose_c = (float(self.c_psi0.value), float(self.c_phi0.value), float(self.c_ty0.value),
                           float(self.c_par0[j].value), float(self.c_par0[2].value))
                 dc_c = cond.rigid_increment_np(X, pose_c, pose_new)
@@ -103,9 +103,9 @@ class Measures:
                             "shear_traction_mpa": best[3], "displacement_mm": ua}
         Xb = self.s_back.points_mm + ub
         plane = self.tray_pieces[0]
-        law_b = self._law(self.mu_b)
+        law_b = self._law(self.mu_b, self.friction_law)
         st = list(law_b.nodal_state(Xb, ub - u_back0, plane.gap_np, np.zeros(3)))
-        if stateful:
+        if stateful and t_back is not None:
             st[3] = law_b.nodal_state(Xb, ub - ub_c, plane.gap_np, np.zeros(3), t_back)[3]
         out["backside"] = {"gap_mm": st[0], "pressure_mpa": st[1], "slip_mm": st[2],
                            "shear_traction_mpa": st[3], "displacement_mm": ub}

@@ -80,7 +80,8 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         self.mu_a, self.mu_b, self.eps = mu_a, mu_b, eps
         #: the friction law (contact.friction_law), its tangential stiffness (N/mm^3) and, for the
         #: stateful return map, the committed traction of each contact tag (fem/friction_state.py)
-        self.friction_law = cfg.contact.friction_law
+        self.friction_law = cfg.contact.friction_law  # the tray's (backside, locks)
+        self.articular_law = cfg.contact.articular_law  # the condyles' (contact.articular_friction_law)
         self.k_t = cfg.contact.tangential_stiffness_factor * self.k_n
         C = lambda v: fem.Constant(msh, float(v))  # noqa: E731
         # pose constants: now (psi, phi, ty) and at the last converged state
@@ -191,13 +192,14 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         return tuple(self.comm.allreduce(fem.assemble_scalar(f), MPI.SUM) for f in self._tray_loads)
 
     def _friction_states(self, ft) -> dict:
-        """A ``FrictionState`` per contact tag with facets and friction, for a stateful law; else {}."""
+        """A ``FrictionState`` per contact tag with facets and friction whose law is stateful; else {}."""
         from tkrwear_cli.contact.friction import make_contact_law
 
-        if not make_contact_law(self.friction_law, k_n=self.k_n, mu=0.0, eps_slip_mm=self.eps, k_t=self.k_t).has_state:
-            return {}
-        tags = [(int(c.acts_on), self.mu_a) for c in self.condyles]
-        tags += [(int(p.acts_on), self.mu_b) for p in self.tray_pieces]
+        def stateful(law):
+            return make_contact_law(law, k_n=self.k_n, mu=0.0, eps_slip_mm=self.eps, k_t=self.k_t).has_state
+
+        tags = [(int(c.acts_on), self.mu_a) for c in self.condyles] if stateful(self.articular_law) else []
+        tags += [(int(p.acts_on), self.mu_b) for p in self.tray_pieces] if stateful(self.friction_law) else []
         out = {}
         for tag, mu in tags:
             if mu > 0 and self.comm.allreduce(len(ft.find(tag)), MPI.SUM) > 0 and tag not in out:
@@ -280,7 +282,8 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         fr = d.get("friction", {})
         if set(fr) != set(self.friction_states):
             raise ValueError(f"checkpoint: its friction state (tags {sorted(fr)}) does not match this model's "
-                             f"contact.friction_law = {self.friction_law!r} (tags {sorted(self.friction_states)})")
+                             f"contact.friction_law = {self.friction_law!r}, articular {self.articular_law!r} "
+                             f"(tags {sorted(self.friction_states)})")
         for tag, st in self.friction_states.items():  # the committed traction, not the one commit evaluated
             st.load(fr[tag])
         self.par_prev, self._step_len = d["par_prev"], d["step_len"]
