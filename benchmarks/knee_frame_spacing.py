@@ -1,0 +1,127 @@
+"""Frames per cycle and their spacing against 50 uniform frames (issue 13: less work per cycle).
+
+J2 insert on the AMK dovetail, polished CoCr, pin 0, ML free, the ISO 14243-3 cycle (approximate
+beyond 14 %, docs/loading.md), two cycles from the seated insert, serial, h = SIZE_CONTACT_MM. Per
+case: Newton iterations (both cycles and the last), wall / CPU s, and the last cycle's AP micromotion,
+ML and IE ranges, cumulative backside micromotion, and the wear-driving sum over the cycle
+sum_f sum_i p_fi |s_fi| A_i (N mm; pressure x slip increment x nodal area: Archard's sliding work
+per unit k) on the articular and the backside surface, each with its change (%) against the
+50-uniform row.
+
+Spacings: ``uniform`` (the shipped frames, percent 100 k / n); ``arc`` places the n frames at equal
+arc length of the cycle's normalised channels (flexion, axial force, AP, IE, each divided by its
+range) plus a floor of 0.25 of the mean rate; ``load`` the same with the motion channels weighted by
+F / F_max (frames where load and motion change together) and a floor of 0.1. Both adaptive rules are
+experiments of this benchmark, not package features (they lost to uniform frames: the .md says by
+how much). The AMK dimensions are assumptions (docs/geometry.md). Writes
+benchmarks/out/knee_frame_spacing.{csv,md}; nothing is asserted.
+
+Usage: ``python knee_frame_spacing.py [SIZE_CONTACT_MM]`` (default 2.5 mm).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from _common import ROOT, RUNS, machine_note, write_tables
+
+#: (name, frames, spacing); the first is the reference
+CASES = (("u50", 50, "uniform"), ("u36", 36, "uniform"), ("u24", 24, "uniform"), ("arc24", 24, "arc"),
+         ("load24", 24, "load"))
+COMPARED = ("ap_max_medial_um", "ap_max_lateral_um", "ml_range_um", "ie_range_deg", "cumulative_peak_um",
+            "cumulative_mean_um", "psa_articular_nmm", "psa_backside_nmm")
+
+
+def adaptive_percents(w, n: int, rule: str, fine: int = 2000) -> np.ndarray:
+    """Percents of n frames (the last 100) at equal increments of the cumulative rate of ``rule``.
+
+    rate(p) = sqrt((F'/R_F)^2 + sum_c (w_c c'/R_c)^2) over flexion, AP, IE (c' per % of the cycle, R the
+    channel's range), w_c = 1 (``arc``) or F / F_max (``load``), plus a floor of 0.25 (arc) / 0.1 (load)
+    of its mean."""
+    p = np.linspace(0.0, 100.0, fine + 1)
+    vals, der = w.at(p[:-1]), w.derivative_at(p)
+    F = w.at(p)["axial_force_n"]
+    weight = F / F.max() if rule == "load" else np.ones_like(p)
+    r2 = (der["axial_force_n"] / np.ptp(vals["axial_force_n"])) ** 2
+    for c in ("flexion_deg", "ap_displacement_mm", "ie_rotation_deg"):
+        r2 = r2 + (weight * der[c] / np.ptp(vals[c])) ** 2
+    rate = np.sqrt(r2)
+    rate = rate + {"arc": 0.25, "load": 0.1}[rule] * rate.mean()
+    cum = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(p))])
+    return np.interp(np.arange(1, n + 1) / n, cum / cum[-1], p)
+
+
+def run_case(n: int, spacing: str, size_mm: float) -> dict:
+    import dolfinx_solver  # noqa: F401
+
+    from tkrwear_cli.config.design import load_design
+    from tkrwear_cli.config.knee import KneeRunConfig
+    from tkrwear_cli.fem.knee import KneeGaitModel, run_knee_gait
+    from tkrwear_cli.fem.knee.kinematics import gait_frames, kinematics_at
+    from tkrwear_cli.geometry.knee import build_insert
+    from tkrwear_cli.loading.cycle import gait_cycle
+
+    d = load_design(ROOT / "configs/designs/amk_dovetail.toml").model_dump()
+    d["mesh"]["size_contact_mm"] = size_mm
+    cfg = KneeRunConfig.model_validate({**d, "material": {"name": "j2"}, "gait": {"n_frames": n}})
+    msh = RUNS / f"frame_spacing_h{size_mm}.msh"
+    msh.parent.mkdir(parents=True, exist_ok=True)
+    if not msh.is_file():
+        build_insert(cfg, msh)
+    if spacing == "uniform":
+        frames = gait_frames(cfg, n)
+    else:
+        w = gait_cycle(cfg.gait, 1000)
+        frames = [(float(q), kinematics_at(w, float(q))) for q in adaptive_percents(w, n, spacing)]
+    t0, c0 = time.perf_counter(), time.process_time()
+    model = KneeGaitModel(cfg, msh)
+    # explicit frames seat at neutral kinematics; the ISO seating at 0 % is kept by passing them as the cycle
+    import tkrwear_cli.fem.knee.driver as driver
+
+    shipped = driver.gait_frames
+    driver.gait_frames = lambda cfg, n_frames: frames
+    try:
+        res = run_knee_gait(cfg, msh, cycles=2, model=model)
+    finally:
+        driver.gait_frames = shipped
+    if res.error is not None:
+        raise res.error
+    c = res.cycles[-1]
+    last = [r for r in res.records if r.cycle == c.cycle]
+    row = {"frames": n, "spacing": spacing, "dofs": res.dofs,
+           "newton_iterations": sum(r.newton_iterations for r in res.records),
+           "newton_last_cycle": sum(r.newton_iterations for r in last),
+           "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+           "ap_max_medial_um": c.ap_max_medial_um, "ap_max_lateral_um": c.ap_max_lateral_um,
+           "ml_range_um": c.ml_range_um, "ie_range_deg": c.ie_range_deg,
+           "cumulative_peak_um": c.peak_cumulative_um, "cumulative_mean_um": c.mean_cumulative_um}
+    for surface, sampler in (("articular", model.s_art), ("backside", model.s_back)):
+        f = res.fields[surface]
+        p, s = np.asarray(f["pressure_mpa"]), np.linalg.norm(np.asarray(f["slip_mm"]), axis=-1)
+        row[f"psa_{surface}_nmm"] = float(np.sum(p * s * sampler.nodal_area_mm2[None, :]))
+    return row
+
+
+def main(size_mm: float) -> None:
+    rows = []
+    for name, n, spacing in CASES:
+        row = {"case": name, **run_case(n, spacing, size_mm)}
+        ref = rows[0] if rows else row
+        for k in COMPARED:
+            row[f"{k}_change_pct"] = 100.0 * (row[k] / ref[k] - 1.0)
+        rows.append(row)
+        print(name, {k: round(row[k], 4) for k in ("newton_iterations", "wall_s", *COMPARED)}, flush=True)
+        write_tables("knee_frame_spacing", f"Frames per cycle and their spacing against 50 uniform frames "
+                     f"(h {size_mm} mm)", rows, [
+                         machine_note(), f"mesh size_contact_mm = {size_mm} (P1, {row['dofs']} DOFs)",
+                         "J2, polished CoCr, pin 0, ML free, ISO 14243-3 (approximate beyond 14 %), 2 cycles from "
+                         "the seated insert; figures of the last cycle; *_change_pct against the u50 row",
+                         "psa = sum over frames and nodes of pressure x slip increment x nodal area (N mm)",
+                         "assumptions: AMK dimensions (docs/geometry.md)"])
+
+
+if __name__ == "__main__":
+    main(float(sys.argv[1]) if len(sys.argv) > 1 else 2.5)
