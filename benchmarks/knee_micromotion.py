@@ -71,8 +71,14 @@ CASES = [
 ]
 
 
-def run_case(material, finish, pin_c, rail_c, femur_ml="free", *, size_mm, design="amk_dovetail", lock=None,
-             law="regularised"):
+def solve_case(material, finish, pin_c, rail_c, femur_ml="free", *, size_mm, design="amk_dovetail", lock=None,
+               law="regularised", gait=None):
+    """Mesh (cached under ``runs/bench``) and run the knee gait of one case.
+
+    ``gait`` adds settings to the gait section (e.g. ``{"n_frames": 24}``). Returns ``(cfg, result, wall_s,
+    cpu_s)``: the run configuration, the ``KneeGaitResult``, and the wall and process CPU time of the gait run
+    (s; the mesh build is not counted). Raises the run's ``ConvergenceError`` if it did not converge.
+    """
     import dolfinx_solver  # noqa: F401
 
     from tkrwear_cli.config.design import load_design
@@ -87,16 +93,24 @@ def run_case(material, finish, pin_c, rail_c, femur_ml="free", *, size_mm, desig
     d["lock"].update(lock or {})
     cfg = KneeRunConfig.model_validate({**d, "material": {"name": material},
                                         "contact": {"tray_finish": finish, **LAWS[law]},
-                                        "gait": {"femur_ml": femur_ml}})
+                                        "gait": {"femur_ml": femur_ml, **(gait or {})}})
     tag = "_".join(f"{k}{v}" for k, v in sorted((lock or {}).items()))
     msh = RUNS / f"micromotion_{design}_h{size_mm}_pin{pin_c}_rail{rail_c}{tag}.msh"
     msh.parent.mkdir(parents=True, exist_ok=True)
     if not msh.is_file():
         build_insert(cfg, msh)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = run_knee_gait(cfg, msh)
+    wall_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
     if res.error is not None:
         raise res.error
+    return cfg, res, wall_s, cpu_s
+
+
+def run_case(material, finish, pin_c, rail_c, femur_ml="free", *, size_mm, design="amk_dovetail", lock=None,
+             law="regularised"):
+    cfg, res, wall_s, _ = solve_case(material, finish, pin_c, rail_c, femur_ml, size_mm=size_mm, design=design,
+                                     lock=lock, law=law)
     c = res.cycles[-1]
     last = [r for r in res.records if r.cycle == c.cycle]
     tx = [r.ml_translation_mm for r in last]
@@ -109,7 +123,7 @@ def run_case(material, finish, pin_c, rail_c, femur_ml="free", *, size_mm, desig
             "newton_iterations": sum(r.newton_iterations for r in res.records),
             "max_force_residual_n": max(abs(r.force_residual_n) for r in res.records),
             "max_ml_force_residual_n": max(abs(r.ml_force_residual_n) for r in res.records),
-            "dofs": res.dofs, "wall_s": time.perf_counter() - t0,
+            "dofs": res.dofs, "wall_s": wall_s,
             "series_medial_um": [r.ap_micromotion_medial_um for r in last],
             "series_lateral_um": [r.ap_micromotion_lateral_um for r in last],
             "percent": [r.percent for r in last]}
