@@ -28,8 +28,10 @@ Resume: rows already in ``benchmarks/out/knee_mesh_convergence.csv`` (same size,
 the tables are rewritten (atomically) after every row, so a killed run loses at most the row it was on. The
 last cycle's fields of every row go to ``runs/bench/knee_mesh_convergence_h<h>/fields_*.npz``.
 
-Usage: ``python knee_mesh_convergence.py [--sizes 2.5,1.8,1.3,0.889] [--max-row-s 1500]``. Sizes run coarsest
-first; after a row slower than ``--max-row-s`` (wall s) the finer sizes are not started.
+Usage: ``python knee_mesh_convergence.py [--sizes 2.5,1.8,1.3,0.889] [--max-row-s 1500] [--tables-only]``. Sizes
+run coarsest first; after a row slower than ``--max-row-s`` (wall s) the finer sizes are not started. A size
+outside :data:`SIZES_MM` (e.g. ``--sizes 1.397``, level low) is a row beside the sequence. ``--tables-only``
+rewrites the tables from the CSV without running.
 """
 
 from __future__ import annotations
@@ -65,7 +67,7 @@ FIGURES = (
     ("energy_mo_backside_mm3", "energy_mo volume, backside (mm^3 / cycle)"),
 )
 TEXT = ("mesh_level",)
-INTEGER = ("dofs", "n_frames", "cycles", "newton_iterations")
+INTEGER = ("dofs", "n_frames", "cycles", "newton_iterations", "newton_iterations_last_cycle")
 
 
 def mesh_level(size_mm: float) -> str:
@@ -161,65 +163,102 @@ def richardson(h: list[float], f: list[float]) -> dict:
     return {"status": "monotone", "order": p, "f0": f3 - C * h3 ** p}
 
 
+#: observed orders accepted as asymptotic: P1 converges at most as h^2 (displacement, L2) and as h (stress, pressure);
+#: a fitted p beyond P_MAX means the differences fell faster than P1 can converge (a coincidence of mesh noise)
+P_MIN, P_MAX = 0.5, 2.5
+
+
+def _pct(a: float, b: float) -> str:
+    return f"{100 * (b - a) / a:+.2f} %" if a else "n/a"
+
+
 def convergence_md(rows: list[dict]) -> str:
-    """The .md section of the changes between sizes and the extrapolation of each figure (module docstring)."""
+    """The .md sections of the changes between sizes and the extrapolation of each figure (module docstring).
+
+    The analysis uses the rows at :data:`SIZES_MM`; other rows (e.g. a mesh level beside the sequence) are
+    compared with the sequence row nearest in h, as a measure of the mesh-to-mesh scatter.
+    """
     rows = sorted(rows, key=lambda r: -r["size_contact_mm"])
-    hs = [r["size_contact_mm"] for r in rows]
-    head = " | ".join(f"h {h:g}" for h in hs)
+    seq = [r for r in rows if r["size_contact_mm"] in SIZES_MM]
+    off = [r for r in rows if r["size_contact_mm"] not in SIZES_MM]
+    hs = [r["size_contact_mm"] for r in seq]
     out = ["\n## Change between sizes\n",
            "Change of each figure from the size before (coarser) to this one, percent of the coarser value.\n",
-           f"| figure | {head} |", "|---|" + "---|" * len(hs)]
+           "| figure | " + " | ".join(f"h {h:g}" for h in hs) + " |", "|---|" + "---|" * len(hs)]
     for k, label in FIGURES:
-        cells = ["-"] + [f"{100 * (b[k] - a[k]) / a[k]:+.2f} %" if a[k] else "n/a" for a, b in zip(rows, rows[1:])]
+        cells = ["-"] + [_pct(a[k], b[k]) for a, b in zip(seq, seq[1:])]
         out.append(f"| {label} | " + " | ".join(cells) + " |")
-    if len(rows) < 3:
-        out.append("\n(fewer than three sizes: no observed order)\n")
+    if off:
+        out += ["\n## Rows beside the sequence (mesh-to-mesh scatter)\n",
+                "Change of each figure from the sequence row nearest in h to this row (percent of the sequence "
+                "row): a size change of a few percent, so any change well beyond the trend between sequence rows "
+                "is the scatter of the unstructured mesh (node positions at the measuring points, facets of the "
+                "contact patch), not convergence.\n"]
+        near = [min(seq, key=lambda s: abs(math.log(s["size_contact_mm"] / r["size_contact_mm"]))) for r in off]
+        out += ["| figure | " + " | ".join(f"h {n['size_contact_mm']:g} -> {r['size_contact_mm']:g}"
+                                           for r, n in zip(off, near)) + " |", "|---|" + "---|" * len(off)]
+        for k, label in FIGURES:
+            out.append(f"| {label} | " + " | ".join(_pct(n[k], r[k]) for r, n in zip(off, near)) + " |")
+    if len(seq) < 3:
+        out.append("\n(fewer than three sizes in the sequence: no observed order)\n")
         return "\n".join(out) + "\n"
-    tri = rows[-3:]
+    tri = seq[-3:]
     out += [f"\n## Extrapolation h -> 0 (three finest sizes: {', '.join(f'{r['size_contact_mm']:g}' for r in tri)} mm)\n",
             "f(h) = f0 + C h^p fitted through the three finest sizes (`richardson`): p is the observed order, f0 "
-            "an extrapolation (not a measurement); error = 100 (f(h) - f0) / f0 at every size. "
-            + ("Check order: p from the three coarsest sizes. " if len(rows) > 3 else "")
-            + "Where the two finest differences change sign the sequence is not monotone and nothing is extrapolated "
-            "(the last change is then the only error indicator).\n"]
-    cols = ["figure", "status", "order p", *(["order p (coarsest three)"] if len(rows) > 3 else []), "f0 (extrapolated)",
-            *[f"error h {h:g}" for h in hs]]
+            "an extrapolation (not a measurement); error = 100 (f(h) - f0) / f0 at every size, given where the "
+            f"sequence is monotone. Status `asymptotic`: {P_MIN} <= p <= {P_MAX}. Status `not asymptotic`: P1 "
+            "converges at most as h^2 for displacements and h for pressures, so a fitted p beyond that (or below "
+            f"{P_MIN}) is a coincidence of mesh scatter and its f0 and errors are not credible. "
+            + ("Check order: p from the three coarsest sizes. " if len(seq) > 3 else "")
+            + "Where the sequence is not monotone nothing is extrapolated and the finest change (last column) is the "
+            "only error indicator.\n"]
+    cols = ["figure", "status", "order p", *(["order p (coarsest three)"] if len(seq) > 3 else []),
+            "f0 (extrapolated)", *[f"error h {h:g}" for h in hs], "finest change"]
     out += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for k, label in FIGURES:
         rich = richardson([r["size_contact_mm"] for r in tri], [r[k] for r in tri])
-        cells = [label, rich["status"], f"{rich['order']:.2f}" if rich["status"] == "monotone" else "-"]
-        if len(rows) > 3:
-            r3 = rows[:3]
-            chk = richardson([r["size_contact_mm"] for r in r3], [r[k] for r in r3])
+        mono = rich["status"] == "monotone" and rich["f0"]
+        status = ("asymptotic" if P_MIN <= rich["order"] <= P_MAX else "not asymptotic") if mono else rich["status"]
+        cells = [label, status, f"{rich['order']:.2f}" if rich["status"] == "monotone" else "-"]
+        if len(seq) > 3:
+            chk = richardson([r["size_contact_mm"] for r in seq[:3]], [r[k] for r in seq[:3]])
             cells.append(f"{chk['order']:.2f}" if chk["status"] == "monotone" else chk["status"])
-        if rich["status"] == "monotone" and rich["f0"]:
+        if mono:
             f0 = rich["f0"]
-            cells += [f"{f0:.4g}"] + [f"{100 * (r[k] - f0) / f0:+.2f} %" for r in rows]
+            cells += [f"{f0:.4g}"] + [f"{100 * (r[k] - f0) / f0:+.2f} %" for r in seq]
         else:
-            cells += ["-"] + ["-"] * len(rows)
+            cells += ["-"] * (1 + len(seq))
+        cells.append(_pct(tri[1][k], tri[2][k]))
         out.append("| " + " | ".join(cells) + " |")
     return "\n".join(out) + "\n"
 
 
 def plot(rows: list[dict], path) -> None:
-    """Each figure of :data:`FIGURES` against h (log-log where positive), the extrapolated f0 dashed."""
+    """Each figure of :data:`FIGURES` against h (log h axis, finest right): the :data:`SIZES_MM` sequence as a
+    line, other rows as crosses, the extrapolated f0 dashed (dotted where the order is not asymptotic)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = sorted(rows, key=lambda r: -r["size_contact_mm"])
+    seq = sorted((r for r in rows if r["size_contact_mm"] in SIZES_MM), key=lambda r: -r["size_contact_mm"])
+    off = [r for r in rows if r["size_contact_mm"] not in SIZES_MM]
     n = len(FIGURES)
     ncol = 4
     fig, axes = plt.subplots(math.ceil(n / ncol), ncol, figsize=(16, 3.2 * math.ceil(n / ncol)))
-    hs = [r["size_contact_mm"] for r in rows]
+    hs = [r["size_contact_mm"] for r in seq]
     for ax, (k, label) in zip(axes.flat, FIGURES):
-        ax.plot(hs, [r[k] for r in rows], "o-")
-        if len(rows) >= 3:
-            rich = richardson(hs[-3:], [r[k] for r in rows[-3:]])
+        ax.plot(hs, [r[k] for r in seq], "o-")
+        if off:
+            ax.plot([r["size_contact_mm"] for r in off], [r[k] for r in off], "x", color="C2", label="beside the sequence")
+        if len(seq) >= 3:
+            rich = richardson(hs[-3:], [r[k] for r in seq[-3:]])
             if rich["status"] == "monotone":
-                ax.axhline(rich["f0"], color="C1", ls="--", lw=0.8, label=f"f0 (extrapolated), p = {rich['order']:.2f}")
-                ax.legend(fontsize=7)
+                fit = P_MIN <= rich["order"] <= P_MAX
+                ax.axhline(rich["f0"], color="C1" if fit else "C3", ls="--" if fit else ":", lw=0.8,
+                           label=f"f0 (extrapolated), p = {rich['order']:.2f}" + ("" if fit else ", not asymptotic"))
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
         ax.set_xscale("log")
         ax.invert_xaxis()
         ax.set_xlabel("size_contact_mm h (mm)")
@@ -285,5 +324,8 @@ def main(sizes: list[float], max_row_s: float) -> None:
 
 if __name__ == "__main__":
     argv = sys.argv[1:]
+    tables_only = "--tables-only" in argv
+    if tables_only:
+        argv.remove("--tables-only")
     sizes = [float(s) for s in option(argv, "--sizes", ",".join(map(str, SIZES_MM))).split(",")]
-    main(sizes, float(option(argv, "--max-row-s", "1500")))
+    main([] if tables_only else sizes, float(option(argv, "--max-row-s", "1500")))
