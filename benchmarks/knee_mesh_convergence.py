@@ -138,8 +138,7 @@ def richardson(h: list[float], f: list[float]) -> dict:
     Model ``f(h) = f0 + C h^p``: p solves ``(h1^p - h2^p) / (h2^p - h3^p) = (f1 - f2) / (f2 - f3)`` (bisection on
     0.05 <= p <= 10; the left side increases with p), then ``C = (f2 - f3) / (h2^p - h3^p)``, ``f0 = f3 - C h3^p``.
     Returns ``{"status", "order", "f0"}``; status is ``"monotone"`` (order and f0 given), ``"not monotone"``
-    (the differences change sign), ``"no change"``, or ``"order outside [0.05, 10]"`` (differences that grow,
-    or fall faster than h^10).
+    (the differences change sign), ``"no change"``, ``"differences do not shrink (p < 0.05)"`` or ``"p > 10"``.
     """
     (h1, h2, h3), (f1, f2, f3) = h, f
     d1, d2 = f1 - f2, f2 - f3
@@ -153,8 +152,10 @@ def richardson(h: list[float], f: list[float]) -> dict:
         return (h1 ** p - h2 ** p) / (h2 ** p - h3 ** p) - ratio
 
     lo, hi = 0.05, 10.0
-    if g(lo) > 0 or g(hi) < 0:
-        return {"status": "order outside [0.05, 10]", "order": math.nan, "f0": math.nan}
+    if g(lo) > 0:
+        return {"status": "differences do not shrink (p < 0.05)", "order": math.nan, "f0": math.nan}
+    if g(hi) < 0:
+        return {"status": "p > 10", "order": math.nan, "f0": math.nan}
     for _ in range(200):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if g(mid) < 0 else (lo, mid)
@@ -210,10 +211,11 @@ def convergence_md(rows: list[dict]) -> str:
             "converges at most as h^2 for displacements and h for pressures, so a fitted p beyond that (or below "
             f"{P_MIN}) is a coincidence of mesh scatter and its f0 and errors are not credible. "
             + ("Check order: p from the three coarsest sizes. " if len(seq) > 3 else "")
-            + "Where the sequence is not monotone nothing is extrapolated and the finest change (last column) is the "
-            "only error indicator.\n"]
+            + "Where the sequence is not monotone nothing is extrapolated and the finest change is the only error "
+            f"indicator. Spread: (max - min) / finest value over every row with h <= {tri[0]['size_contact_mm']:g} mm "
+            "(rows beside the sequence included), the band within which mesh scatter leaves the figure.\n"]
     cols = ["figure", "status", "order p", *(["order p (coarsest three)"] if len(seq) > 3 else []),
-            "f0 (extrapolated)", *[f"error h {h:g}" for h in hs], "finest change"]
+            "f0 (extrapolated)", *[f"error h {h:g}" for h in hs], "finest change", f"spread h <= {tri[0]['size_contact_mm']:g}"]
     out += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for k, label in FIGURES:
         rich = richardson([r["size_contact_mm"] for r in tri], [r[k] for r in tri])
@@ -229,6 +231,8 @@ def convergence_md(rows: list[dict]) -> str:
         else:
             cells += ["-"] * (1 + len(seq))
         cells.append(_pct(tri[1][k], tri[2][k]))
+        band = [r[k] for r in rows if r["size_contact_mm"] <= tri[0]["size_contact_mm"]]
+        cells.append(f"{100 * (max(band) - min(band)) / abs(tri[2][k]):.2f} %" if tri[2][k] else "n/a")
         out.append("| " + " | ".join(cells) + " |")
     return "\n".join(out) + "\n"
 
@@ -260,6 +264,9 @@ def plot(rows: list[dict], path) -> None:
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7)
         ax.set_xscale("log")
+        ticks = sorted({r["size_contact_mm"] for r in rows})
+        ax.set_xticks(ticks, [f"{h:g}" for h in ticks], fontsize=7)
+        ax.minorticks_off()
         ax.invert_xaxis()
         ax.set_xlabel("size_contact_mm h (mm)")
         ax.set_title(label, fontsize=8)

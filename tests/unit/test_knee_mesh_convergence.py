@@ -24,7 +24,7 @@ def test_richardson_recovers_order_and_limit(f0, C, p):
 def test_richardson_refuses_sign_change_and_growth():
     assert kmc.richardson([2.5, 1.8, 1.3], [10.0, 11.0, 10.5])["status"] == "not monotone"
     growing = kmc.richardson([2.5, 1.8, 1.3], [10.0, 10.1, 10.6])  # differences grow as h falls
-    assert growing["status"].startswith("order outside")
+    assert growing["status"] == "differences do not shrink (p < 0.05)"
     assert math.isnan(growing["f0"])
 
 
