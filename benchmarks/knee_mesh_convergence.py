@@ -264,7 +264,7 @@ def plot(rows: list[dict], path) -> None:
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7)
         ax.set_xscale("log")
-        ticks = sorted({r["size_contact_mm"] for r in rows})
+        ticks = sorted(hs)  # the sequence's sizes (rows beside it lie too close to label)
         ax.set_xticks(ticks, [f"{h:g}" for h in ticks], fontsize=7)
         ax.minorticks_off()
         ax.invert_xaxis()
