@@ -383,6 +383,24 @@ class BorderedNewton:
             self.params[j].value = float(self.params[j].value) + dpa[k]
         return True
 
+    def petsc_objects(self) -> list:
+        """The PETSc objects this solver created: the KSP (its PC holds the MUMPS factors), the tangent
+        matrix and the work vectors."""
+        return [self.ksp, self.A, self.b, *self.vB, *self.vC, *self.z, self.du]
+
+    def destroy(self) -> None:
+        """Free the PETSc objects of ``petsc_objects`` now (collective: every rank of the mesh calls it).
+
+        Left to Python's collector, an object on a communicator of more than one rank is not freed:
+        petsc4py hands it to PETSc's delayed-destroy garbage (``PetscObjectDelayedDestroy``), which only a
+        collective ``PETSc.garbage_cleanup`` on that communicator empties. Each gait run's KSP with its
+        MUMPS factors, tangent and vectors then stayed in memory to the end of the process (issue 13: +0.1 GiB
+        per worn-geometry update of ``tkrwear predict`` at mesh level medium on 2 ranks). The solver is
+        unusable afterwards; a second call does nothing.
+        """
+        for o in self.petsc_objects():
+            o.destroy()
+
 
 def _live_pivots(S: np.ndarray) -> np.ndarray:
     """Which unknowns of the Schur matrix S have an effect (a non-vanishing diagonal pivot)."""

@@ -94,6 +94,8 @@ def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cyc
         depths are carried over, the first cycle's frames are predicted from the last cycle's
         increments, and preconditioning stops as soon as the peak cumulative micromotion is
         within the tolerance of the last cycle before the update.
+    model : a model to run on, left open for the caller; without one the run builds its own and closes it
+        (``KneeGaitModel.close``: its PETSc objects are freed) before it returns.
     """
     n_frames = n_frames or cfg.gait.n_frames
     fr = frames if frames is not None else gait_frames(cfg, n_frames)
@@ -101,7 +103,20 @@ def run_knee_gait(cfg: KneeRunConfig, msh_path, n_frames: int | None = None, cyc
         kin0 = kinematics_at(gait_cycle(cfg.gait, n_frames), 0.0)
     else:  # seat at neutral kinematics with 10 % of the first frame's load
         kin0 = Kinematics(0.0, fr[0][1].axial_force_n * 0.1, 0.0, 0.0)
-    model = model or KneeGaitModel(cfg, msh_path, degree=degree)
+    if model is not None:
+        return _run_on(model, cfg, fr, kin0, n_frames, cycles, progress, seat_steps, checkpoint, warm_start)
+    model = KneeGaitModel(cfg, msh_path, degree=degree)
+    # closed on the normal return (also a run that did not converge: every rank returns alike), not when an
+    # exception unwinds a single rank: freeing MUMPS's factors is collective and would wait for the others
+    res = _run_on(model, cfg, fr, kin0, n_frames, cycles, progress, seat_steps, checkpoint, warm_start)
+    model.close()
+    return res
+
+
+def _run_on(model: KneeGaitModel, cfg: KneeRunConfig, fr: list, kin0: Kinematics, n_frames: int, cycles, progress,
+            seat_steps: int, checkpoint, warm_start) -> KneeGaitResult:
+    """``run_knee_gait`` on ``model``: the seating (or the checkpoint's or warm start's state), then the
+    cycles; ``fr`` are the frames, ``kin0`` the seating kinematics, the other arguments those of ``run_knee_gait``."""
     model.frame_dt_s = cfg.gait.cycle_time_s / n_frames
     comm = model.comm
     res = KneeGaitResult(dofs=model.dofs, k_n=model.k_n)

@@ -159,6 +159,21 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         self.start_residuals = None  # (|R|, G - g) of the last predicted start, when evaluated
         self.hint_preferred = True  # the hint is this geometry's own previous cycle (prefer_cycle_predictor)
 
+    def close(self) -> None:
+        """Free the solver's PETSc objects (``BorderedNewton.destroy``; collective, every rank of the mesh).
+
+        ``run_knee_gait`` closes the model it builds when the run ends: under MPI the objects are not
+        freed by Python's collector (``BorderedNewton.destroy``). The model cannot solve afterwards;
+        its fields (``u``, ``u_old``) stay readable.
+        """
+        self.solver.destroy()
+
+    def __enter__(self) -> "KneeGaitModel":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
     # ------------------------------------------------------------------ force control
     def restraint_terms(self, p):
         """The restraint's part of the AP / IE equations at the solver's unknowns ``p`` (bordered ``scalar_terms``).
