@@ -3,6 +3,7 @@
 import json
 import shutil
 import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -118,3 +119,53 @@ def test_rigid_knee_fast_path_is_refused_under_mpirun(tmp_path):
                          text=True, timeout=300)
     assert res.returncode != 0 and "without mpirun" in res.stderr
     assert not (r / "simulate").exists()
+
+
+#: two consecutive gait runs on one insert mesh (argv[1]) under mpirun, as predict runs one per worn insert
+TWO_GAIT_RUNS = """
+import sys
+import dolfinx_solver  # noqa: F401
+sys.path.insert(0, sys.argv[2])
+from conftest import amk_config
+from tkrwear_cli.fem.knee import Kinematics, run_knee_gait
+cfg = amk_config(mesh={"size_contact_mm": 2.5}, material={"name": "linear_elastic"})
+for _ in range(2):
+    res = run_knee_gait(cfg, sys.argv[1], frames=[(1, Kinematics(0.0, 800.0, 0.0, 0.0))], cycles=1, seat_steps=1)
+    assert res.error is None, res.error
+"""
+
+
+def _petsc_object_counts(log: str) -> dict:
+    """{object type: (creations, destructions)} of a PETSc ``-log_view`` report (rank 0's)."""
+    lines = log.split("Object Type", 1)[1].splitlines()[1:]
+    out = {}
+    for line in lines:
+        if line.startswith("="):
+            break
+        parts = line.split()
+        if len(parts) >= 3 and parts[-1].isdigit() and parts[-2].isdigit():
+            out[" ".join(parts[:-2])] = (int(parts[-2]), int(parts[-1]))
+    return out
+
+
+@pytest.mark.serial
+def test_gait_runs_on_two_ranks_free_their_petsc_objects(tmp_path):
+    """Issue 13: under MPI a PETSc object left to Python's collector goes to PETSc's delayed-destroy garbage and
+    stays there (petsc4py; freed only by a collective ``garbage_cleanup`` on its communicator), so every gait
+    run kept its KSP with the MUMPS factors, its matrices and vectors: predict grew by ~0.1 GiB per worn
+    update (mesh level medium, 2 ranks). Two gait runs on 2 ranks now destroy every PETSc object they create
+    (PETSc's own creation / destruction counts; before the fix: Matrix 10 / 2, Krylov Solver 2 / 0)."""
+    from conftest import ROOT, amk_config
+    from tkrwear_cli.geometry.knee import build_insert
+
+    msh = tmp_path / "insert.msh"
+    build_insert(amk_config(mesh={"size_contact_mm": 2.5}, material={"name": "linear_elastic"}), msh)
+    script, log = tmp_path / "two_runs.py", tmp_path / "petsc_log.txt"
+    script.write_text(TWO_GAIT_RUNS)
+    env = {**env_for_subprocess(), "PETSC_OPTIONS": f"-log_view :{log}"}
+    res = subprocess.run([MPIRUN, "-n", "2", sys.executable, script, msh, ROOT / "tests"], env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    counts = _petsc_object_counts(log.read_text())
+    assert counts["Krylov Solver"][0] == 2 and counts["Matrix"][0] >= 4, counts  # the two runs' solvers
+    assert {k: c for k, c in counts.items() if c[0] != c[1]} == {}, counts

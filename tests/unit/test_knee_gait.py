@@ -257,6 +257,35 @@ def test_ml_force_sensitivity_of_the_equilibrium_matches_a_finite_difference(mes
     assert slope == pytest.approx(fd, rel=1e-3), (slope, fd)
 
 
+def test_a_gait_run_closes_the_model_it_builds_and_leaves_a_given_one_open(mesh, monkeypatch):
+    """Issue 13: ``run_knee_gait`` destroys the PETSc objects (KSP with the MUMPS factors, tangent, vectors) of
+    the model it builds before it returns; under MPI Python's collector does not free them
+    (tests/scenario/test_mpi.py). A model passed in stays usable until its owner closes it."""
+    import tkrwear_cli.fem.knee.driver as driver
+
+    built = []
+
+    class Recording(driver.KneeGaitModel):
+        def __init__(self, *args, **kw):
+            super().__init__(*args, **kw)
+            built.append(self)
+
+    def handles(m):
+        s = m.solver
+        return [o.handle for o in (s.ksp, s.A, s.b, s.du, *s.vB, *s.vC, *s.z)]
+
+    monkeypatch.setattr(driver, "KneeGaitModel", Recording)
+    assert run_knee_gait(_cfg(), mesh, frames=FRAMES[:1], cycles=1, seat_steps=1).error is None
+    given = Recording(_cfg(), mesh, prefix="tkw_close_")
+    assert run_knee_gait(_cfg(), mesh, frames=FRAMES[:1], cycles=1, seat_steps=1, model=given).error is None
+    assert len(built) == 2
+    assert all(h == 0 for h in handles(built[0])), handles(built[0])
+    assert all(h != 0 for h in handles(given))
+    with given:
+        pass
+    assert all(h == 0 for h in handles(given))
+
+
 def test_written_pressure_is_the_solved_law(mesh):
     """The fields are those of the solved law (its activation gap G_ACT included): on the backside plane,
     the assembled contact force of the law (vertex quadrature, as the forms) equals sum_i p_i A_i of the
