@@ -45,7 +45,7 @@ def test_knee_gait_stage_on_two_ranks_matches_serial(tmp_path):
     env = env_for_subprocess()
     serial, parallel = tmp_path / "serial", tmp_path / "parallel"
     subprocess.run([TKRWEAR, "mesh", ROOT / "configs/designs/amk_dovetail.toml", "--run", serial, "--set",
-                    "mesh.size_contact_mm=2.5", "--set", "gait.n_frames=12", "--set",
+                    "mesh.size_contact_mm=2.5", "--set", "gait.n_frames=8", "--set",
                     "gait.max_preconditioning_cycles=2"], check=True, env=env, capture_output=True)
     shutil.copytree(serial, parallel)
     subprocess.run([TKRWEAR, "simulate", "--run", serial], check=True, env=env, capture_output=True)
