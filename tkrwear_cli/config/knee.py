@@ -109,6 +109,7 @@ class KneeContactSection(FrictionLawFields):
     def articular_law(self) -> str:
         """The friction law of the articular contact: ``articular_friction_law``, else ``friction_law``."""
         return self.articular_friction_law or self.friction_law
+
     @property
     def backside_friction(self) -> float:
         return TRAY_FRICTION[self.tray_finish]

@@ -144,8 +144,8 @@ class FrictionLawFields(Section):
         uses_uzawa = "return_map" in laws.values() and self.uzawa_iterations > 0
         said = " and ".join(f"contact.{k} = {v!r}" for k, v in laws.items() if k == "friction_law" or
                             v != laws["friction_law"])
-        for key in set.intersection(*(set(self.LAW_IGNORES[law]) for law in laws.values())) | \
-                (set() if uses_uzawa else set(self.UZAWA_KEYS)):
+        for key in sorted(set.intersection(*(set(self.LAW_IGNORES[law]) for law in laws.values())) |
+                          (set() if uses_uzawa else set(self.UZAWA_KEYS))):
             if not self.is_default(key):
                 why = " without uzawa_iterations" if key in self.UZAWA_KEYS and "return_map" in laws.values() \
                     and self.uzawa_iterations == 0 else ""
