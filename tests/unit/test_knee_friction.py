@@ -147,7 +147,6 @@ def test_resolve_uzawa_bounds_the_stuck_motion_and_matches_in_newton(run, exact,
     assert gap_plain > 10 * RESOLVE_AP_TOL_UM
 
 
-
 #: |AP micromotion (articular regularised) - AP micromotion (return map on both)| per frame and condyle, um, both
 #: with the tray's in-Newton Uzawa loop. Measured on these frames (2026-12-23): 0.035 um medial, 0.040 um lateral
 #: (of 0.6-10.6 um); the articular law moves the backside's AP motion by less than 0.4 %

@@ -271,8 +271,7 @@ def test_a_gait_run_closes_the_model_it_builds_and_leaves_a_given_one_open(mesh,
             built.append(self)
 
     def handles(m):
-        s = m.solver
-        return [o.handle for o in (s.ksp, s.A, s.b, s.du, *s.vB, *s.vC, *s.z)]
+        return [o.handle for o in m.solver.petsc_objects()]
 
     monkeypatch.setattr(driver, "KneeGaitModel", Recording)
     assert run_knee_gait(_cfg(), mesh, frames=FRAMES[:1], cycles=1, seat_steps=1).error is None
