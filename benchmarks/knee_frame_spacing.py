@@ -3,10 +3,10 @@
 J2 insert on the AMK dovetail, polished CoCr, pin 0, ML free, the ISO 14243-3 cycle (approximate
 beyond 14 %, docs/loading.md), two cycles from the seated insert, serial, h = SIZE_CONTACT_MM. Per
 case: Newton iterations (both cycles and the last), wall / CPU s, and the last cycle's AP micromotion,
-ML and IE ranges, cumulative backside micromotion, and the wear-driving sum over the cycle
-sum_f sum_i p_fi |s_fi| A_i (N mm; pressure x slip increment x nodal area: Archard's sliding work
-per unit k) on the articular and the backside surface, each with its change (%) against the
-50-uniform row.
+ML and IE ranges, cumulative backside micromotion, and the wear integrals of
+``knee_mesh_convergence.wear_integrals`` on the articular and the backside surface (the Archard sum
+sum_f sum_i p S NA per cycle, N mm, and the energy_mo law's periodic volume per cycle, mm^3), each
+with its change (%) against the 50-uniform row.
 
 Spacings: ``uniform`` (the shipped frames, percent 100 k / n); ``arc`` places the n frames at equal
 arc length of the cycle's normalised channels (flexion, axial force, AP, IE, each divided by its
@@ -22,17 +22,17 @@ Usage: ``python knee_frame_spacing.py [SIZE_CONTACT_MM]`` (default 2.5 mm).
 from __future__ import annotations
 
 import sys
-import time
 
 import numpy as np
 
-from _common import ROOT, RUNS, machine_note, write_tables
+from _common import machine_note, write_tables
 
 #: (name, frames, spacing); the first is the reference
 CASES = (("u50", 50, "uniform"), ("u36", 36, "uniform"), ("u24", 24, "uniform"), ("arc24", 24, "arc"),
          ("load24", 24, "load"))
 COMPARED = ("ap_max_medial_um", "ap_max_lateral_um", "ml_range_um", "ie_range_deg", "cumulative_peak_um",
-            "cumulative_mean_um", "psa_articular_nmm", "psa_backside_nmm")
+            "cumulative_mean_um", "archard_articular_nmm", "archard_backside_nmm", "energy_mo_articular_mm3",
+            "energy_mo_backside_mm3")
 
 
 def adaptive_percents(w, n: int, rule: str, fine: int = 2000) -> np.ndarray:
@@ -55,53 +55,42 @@ def adaptive_percents(w, n: int, rule: str, fine: int = 2000) -> np.ndarray:
 
 
 def run_case(n: int, spacing: str, size_mm: float) -> dict:
+    """One row: ``knee_micromotion.solve_case`` (J2, CoCr, pin 0) at ``n`` frames of ``spacing``, with the
+    wear sums of ``knee_mesh_convergence.wear_integrals``."""
     import dolfinx_solver  # noqa: F401
 
-    from tkrwear_cli.config.design import load_design
-    from tkrwear_cli.config.knee import KneeRunConfig
-    from tkrwear_cli.fem.knee import KneeGaitModel, run_knee_gait
-    from tkrwear_cli.fem.knee.kinematics import gait_frames, kinematics_at
-    from tkrwear_cli.geometry.knee import build_insert
+    import tkrwear_cli.fem.knee.driver as driver
+    from tkrwear_cli.fem.knee.kinematics import kinematics_at
     from tkrwear_cli.loading.cycle import gait_cycle
 
-    d = load_design(ROOT / "configs/designs/amk_dovetail.toml").model_dump()
-    d["mesh"]["size_contact_mm"] = size_mm
-    cfg = KneeRunConfig.model_validate({**d, "material": {"name": "j2"}, "gait": {"n_frames": n}})
-    msh = RUNS / f"frame_spacing_h{size_mm}.msh"
-    msh.parent.mkdir(parents=True, exist_ok=True)
-    if not msh.is_file():
-        build_insert(cfg, msh)
-    if spacing == "uniform":
-        frames = gait_frames(cfg, n)
-    else:
-        w = gait_cycle(cfg.gait, 1000)
-        frames = [(float(q), kinematics_at(w, float(q))) for q in adaptive_percents(w, n, spacing)]
-    t0, c0 = time.perf_counter(), time.process_time()
-    model = KneeGaitModel(cfg, msh)
-    # explicit frames seat at neutral kinematics; the ISO seating at 0 % is kept by passing them as the cycle
-    import tkrwear_cli.fem.knee.driver as driver
+    from knee_mesh_convergence import wear_integrals
+    from knee_micromotion import solve_case
 
     shipped = driver.gait_frames
-    driver.gait_frames = lambda cfg, n_frames: frames
+
+    def placed(cfg, n_frames):
+        """The cycle's frames at the adaptive percents (uniform: the shipped ``gait_frames``); the run keeps
+        the ISO seating at 0 %, which an explicit ``frames`` list would replace by a neutral one."""
+        if spacing == "uniform":
+            return shipped(cfg, n_frames)
+        w = gait_cycle(cfg.gait, 1000)
+        return [(float(q), kinematics_at(w, float(q))) for q in adaptive_percents(w, n_frames, spacing)]
+
+    driver.gait_frames = placed
     try:
-        res = run_knee_gait(cfg, msh, cycles=2, model=model)
+        cfg, res, wall_s, cpu_s = solve_case("j2", "cocr_polished", 0.0, 0.0, "free", size_mm=size_mm,
+                                             gait={"n_frames": n})
     finally:
         driver.gait_frames = shipped
-    if res.error is not None:
-        raise res.error
     c = res.cycles[-1]
     last = [r for r in res.records if r.cycle == c.cycle]
     row = {"frames": n, "spacing": spacing, "dofs": res.dofs,
            "newton_iterations": sum(r.newton_iterations for r in res.records),
-           "newton_last_cycle": sum(r.newton_iterations for r in last),
-           "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+           "newton_last_cycle": sum(r.newton_iterations for r in last), "wall_s": wall_s, "cpu_s": cpu_s,
            "ap_max_medial_um": c.ap_max_medial_um, "ap_max_lateral_um": c.ap_max_lateral_um,
            "ml_range_um": c.ml_range_um, "ie_range_deg": c.ie_range_deg,
            "cumulative_peak_um": c.peak_cumulative_um, "cumulative_mean_um": c.mean_cumulative_um}
-    for surface, sampler in (("articular", model.s_art), ("backside", model.s_back)):
-        f = res.fields[surface]
-        p, s = np.asarray(f["pressure_mpa"]), np.linalg.norm(np.asarray(f["slip_mm"]), axis=-1)
-        row[f"psa_{surface}_nmm"] = float(np.sum(p * s * sampler.nodal_area_mm2[None, :]))
+    row.update(wear_integrals(cfg, res.fields))
     return row
 
 
@@ -119,7 +108,8 @@ def main(size_mm: float) -> None:
                          machine_note(), f"mesh size_contact_mm = {size_mm} (P1, {row['dofs']} DOFs)",
                          "J2, polished CoCr, pin 0, ML free, ISO 14243-3 (approximate beyond 14 %), 2 cycles from "
                          "the seated insert; figures of the last cycle; *_change_pct against the u50 row",
-                         "psa = sum over frames and nodes of pressure x slip increment x nodal area (N mm)",
+                         "archard_* = sum over frames and nodes of p S NA per cycle (N mm); energy_mo_* = the "
+                         "default wear law's periodic volume per cycle (mm^3); both from knee_mesh_convergence",
                          "assumptions: AMK dimensions (docs/geometry.md)"])
 
 
