@@ -62,6 +62,25 @@ def write_csv(path: Path, rows: list[dict], comments: list[str] = ()) -> None:
     atomic_write_text(path, buf.getvalue())
 
 
+def typed_value(key: str, value: str, text=(), integer=()):
+    """A CSV cell as :func:`write_csv` wrote it: ``key`` in ``text`` or an empty cell as the string, in
+    ``integer`` as int, any other as float."""
+    if key in text or value == "":
+        return value
+    return int(float(value)) if key in integer else float(value)
+
+
+def read_typed_csv(path: Path, text=(), integer=()) -> list[dict]:
+    """The rows of a CSV of :func:`write_csv` (``[]`` if there is none; ``#`` lines skipped), each cell by
+    :func:`typed_value`."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    with open(path) as fh:
+        rows = list(csv.DictReader(ln for ln in fh if not ln.startswith("#")))
+    return [{k: typed_value(k, v, text, integer) for k, v in r.items()} for r in rows]
+
+
 def markdown_table(rows: list[dict], fmt: dict | None = None) -> str:
     fmt = fmt or {}
     keys = list(rows[0])

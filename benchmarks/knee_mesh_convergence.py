@@ -36,13 +36,12 @@ rewrites the tables from the CSV without running.
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
 import sys
 
-from _common import OUT, RUNS, atomic_write_text, machine_note, option, write_tables
+from _common import OUT, RUNS, atomic_write_text, machine_note, option, read_typed_csv, write_tables
 from knee_micromotion import solve_case
 
 NAME = "knee_mesh_convergence"
@@ -280,19 +279,14 @@ def plot(rows: list[dict], path) -> None:
 
 def read_rows() -> list[dict]:
     """The rows of ``OUT/knee_mesh_convergence.csv`` (``[]`` if none), typed."""
-    path = OUT / f"{NAME}.csv"
-    if not path.is_file():
-        return []
-    with open(path) as fh:
-        rows = list(csv.DictReader(ln for ln in fh if not ln.startswith("#")))
-    return [{k: v if k in TEXT else int(float(v)) if k in INTEGER else float(v) for k, v in r.items()} for r in rows]
+    return read_typed_csv(OUT / f"{NAME}.csv", TEXT, INTEGER)
 
 
 def write(rows: list[dict]) -> None:
     """The CSV, the .md (table and convergence sections) and the PNG, all atomically."""
     rows = sorted(rows, key=lambda r: -r["size_contact_mm"])
     comments = [machine_note(), "AMK dovetail (pin / rail clearance 0), J2, polished CoCr (mu 0.04), regularised "
-                "friction law (default), femur ML free, P1 with vertex quadrature on the contact facets",
+                "friction law (contact.friction_law = 'regularised'), femur ML free, P1 with vertex quadrature on the contact facets",
                 f"gait: ISO 14243-3 (approximate beyond 14 %), {GAIT['n_frames']} frames, "
                 f"{GAIT['max_preconditioning_cycles']} cycles; figures of the last cycle",
                 "k_n = 30 E / h: the penalty stiffens as h falls (h -> 0 is also the exact-contact limit)",
