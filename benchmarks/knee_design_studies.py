@@ -15,7 +15,7 @@ from __future__ import annotations
 import sys
 
 from _common import machine_note, option, write_tables
-from knee_micromotion import LAWS, run_case
+from knee_micromotion import LAWS, run_case, settings_note
 
 KEYS = ("cumulative_peak_um", "cumulative_mean_um", "ap_max_medial_um", "ap_max_lateral_um", "ml_range_um",
         "ie_range_deg")
@@ -67,7 +67,7 @@ def main(size_mm: float, law: str = "regularised"):
     comments = [machine_note(), f"mesh size_contact_mm = {size_mm}, P1, J2 (seed Table 3), CoCr mu 0.04",
                 "assumptions: AMK/PFC dimensions (docs/geometry.md), ISO 14243-3 beyond 14 % (docs/loading.md)",
                 "the seed's figure is for side-by-side comparison, not an output",
-                f"friction law {law!r}: contact settings {LAWS[law] or 'the defaults'}"]
+                f"friction law {law!r}: contact settings {settings_note(law)}"]
     name = "knee_design_studies" if law == "regularised" else f"knee_design_studies_{law}"
     write_tables(name, f"Lock design studies (seed 4.3), friction law {law}", rows, comments)
 

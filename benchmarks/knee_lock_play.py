@@ -30,7 +30,7 @@ import sys
 
 import numpy as np
 from _common import OUT, machine_note, option, write_tables
-from knee_micromotion import LAWS, measured_rows, run_case
+from knee_micromotion import LAWS, measured_rows, run_case, settings_note
 
 from tkrwear_cli.loop.lock_play import identify_clearance, spread_error
 
@@ -76,7 +76,7 @@ def main(law: str = "regularised"):
                 "the clearance is IDENTIFIED from these two means (not published for the AMK): an assumption fitted "
                 "to data, not a corroboration; medial > lateral, ML and IE are not fitted",
                 "assumptions: AMK dimensions (docs/geometry.md), ISO 14243-3 beyond 14 % (docs/loading.md)",
-                f"friction law {law!r}: contact settings {LAWS[law] or 'the defaults'}"]
+                f"friction law {law!r}: contact settings {settings_note(law)}"]
     write_tables(f"knee_lock_play{sfx}", f"AMK backside micromotion: lock play identified from the knee simulator, "
                  f"friction law {law}", rows, comments)
 

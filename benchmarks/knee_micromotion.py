@@ -35,10 +35,12 @@ import json
 import sys
 import time
 
-from _common import OUT, ROOT, RUNS, atomic_write_text, machine_note, option, write_tables
+from _common import OUT, ROOT, RUNS, atomic_write_text, machine_note, option, typed_value, write_tables
 
 #: the friction laws of ``--law``: the contact settings each one adds (benchmarks/out/knee_friction_law.md)
-LAWS = {"regularised": {},
+LAWS = {"regularised": {"friction_law": "regularised"},
+        #: contact.friction_law unset: the tray finish's settings (config/knee.py FINISH_LAWS)
+        "default": {},
         "exact_stick": {"friction_law": "return_map", "tangential_stiffness_factor": 0.1, "uzawa_iterations": 10,
                         "uzawa_tol_mm": 1e-4, "uzawa_update": "in_newton", "uzawa_surfaces": "tray"}}
 #: the figures compared row by row between the laws (knee_micromotion_law_change.md)
@@ -180,9 +182,10 @@ def plot(rows, meas, path):
     plt.close(fig)
 
 
-def law_change(rows, law):
-    """Rows of the change of :data:`COMPARED` from knee_micromotion.csv (regularised) to ``rows`` (``law``)."""
-    with open(OUT / "knee_micromotion.csv") as f:
+def law_change(rows, law, against="regularised"):
+    """Rows of the change of :data:`COMPARED` from the CSV of law ``against`` (knee_micromotion.csv: regularised)
+    to ``rows`` (``law``), case by case."""
+    with open(OUT / f"{table_name(against)}.csv") as f:
         old = [r for r in csv.DictReader(line for line in f if not line.startswith("#")) if r["source"] == "tkrwear"]
     key = ("material", "tray", "femur_ml", "pin_clearance_mm", "rail_clearance_mm")
     out = []
@@ -193,7 +196,7 @@ def law_change(rows, law):
         row = {k: r[k] for k in key}
         for q in COMPARED:
             a, b = float(o[q]), float(r[q])
-            row[f"{q}_regularised"], row[f"{q}_{law}"] = a, b
+            row[f"{q}_{against}"], row[f"{q}_{law}"] = a, b
             row[f"{q}_change_percent"] = 100 * (b - a) / a if a else float("nan")
         out.append(row)
     return out
@@ -211,16 +214,27 @@ def table_name(law: str) -> str:
     return "knee_micromotion" if law == "regularised" else f"knee_micromotion_{law}"
 
 
+def settings_note(law: str) -> str:
+    """The contact settings of ``law`` as the tables state them."""
+    if LAWS[law]:
+        return str(LAWS[law])
+    from tkrwear_cli.config.knee import FINISH_LAWS
+
+    return f"the defaults: contact.friction_law unset, the tray finish's settings {FINISH_LAWS}"
+
+
+def change_name(law: str, against: str) -> str:
+    """The file stem of the table of ``law``'s change against ``against`` (exact stick against the regularised
+    law keeps its first name)."""
+    if (law, against) == ("exact_stick", "regularised"):
+        return "knee_micromotion_law_change"
+    return f"knee_micromotion_{law}_vs_{against}"
+
+
 def case_key(row: dict) -> tuple:
     """The :data:`KEY` values of a row (numbers as floats), what decides that two rows are the same case."""
     return tuple(float(row[k]) if k in ("pin_clearance_mm", "rail_clearance_mm", "size_contact_mm") else str(row[k])
                  for k in KEY)
-
-
-def _typed(k, v):
-    if k in TEXT or v == "":
-        return v
-    return int(float(v)) if k in INTEGER else float(v)
 
 
 def read_rows(law: str) -> list[dict]:
@@ -244,7 +258,7 @@ def read_rows(law: str) -> list[dict]:
         if not r.get("size_contact_mm"):  # the column where run_case puts it: after design
             r = dict(sum(([(k, v), ("size_contact_mm", size)] if k == "design" else [(k, v)]
                           for k, v in r.items()), []))
-        rows.append({k: _typed(k, v) for k, v in r.items()})
+        rows.append({k: typed_value(k, v, TEXT, INTEGER) for k, v in r.items()})
     series_path = path.with_name(f"{table_name(law)}_series.json")
     series = json.loads(series_path.read_text()) if series_path.is_file() else {}
     for r in rows:
@@ -324,15 +338,19 @@ def write(rows, size_mm: float, law: str):
                 "lock clearances (not published for the AMK: a sweep, not a measurement)",
                 "measured: McNulty et al. via the seed (magnitude +- spread as printed); thesis rows: its Table 9, "
                 "for comparison only", f"plot: {name}.png",
-                f"friction law {law!r}: contact settings {LAWS[law] or 'the defaults'}"]
+                f"friction law {law!r}: contact settings {settings_note(law)}"]
     write_tables(name, f"Backside micromotion of the AMK (seed 3.3), friction law {law}", table, comments)
-    if law != "regularised":
-        write_tables("knee_micromotion_law_change", f"Backside micromotion: {law} against the regularised law",
-                     law_change(rows, law), [machine_note(), f"mesh size_contact_mm = {size_mm}",
-                                            f"regularised: knee_micromotion.csv; {law}: {name}.csv "
-                                            f"(contact settings {LAWS[law]})",
-                                            "change_percent = 100 (new - regularised) / regularised; wall_s on a "
-                                            "shared 2-core machine (noisy: compare newton_iterations)"])
+    for against in ("regularised", "exact_stick"):
+        if against == law or (law, against) == ("regularised", "exact_stick") or \
+                not (OUT / f"{table_name(against)}.csv").is_file():
+            continue
+        write_tables(change_name(law, against), f"Backside micromotion: {law} against {against}",
+                     law_change(rows, law, against),
+                     [machine_note(), f"mesh size_contact_mm = {size_mm}",
+                      f"{against}: {table_name(against)}.csv (contact settings {settings_note(against)}); "
+                      f"{law}: {name}.csv (contact settings {settings_note(law)})",
+                      f"change_percent = 100 ({law} - {against}) / {against}; wall_s on a shared 2-core machine "
+                      "(noisy: compare newton_iterations)"])
 
 
 if __name__ == "__main__":

@@ -168,13 +168,47 @@ def test_knee_config_takes_a_friction_law_per_surface_and_refuses_what_no_law_re
                                "tangential_stiffness_factor": 0.1}).contact.articular_law == "return_map"
     with pytest.raises(ValueError, match="tangential_stiffness_factor: given, but contact.friction_law = "
                                          "'regularised' does not use it"):
-        amk_config(contact={"articular_friction_law": "regularised", "tangential_stiffness_factor": 0.1})
+        amk_config(contact={"friction_law": "regularised", "articular_friction_law": "regularised",
+                            "tangential_stiffness_factor": 0.1})
     with pytest.raises(ValueError, match="uzawa_tol_mm: given, but contact.friction_law = 'regularised' and "
                                          "contact.articular_friction_law = 'return_map' without uzawa_iterations"):
-        amk_config(contact={"articular_friction_law": "return_map", "uzawa_tol_mm": 1e-4})
+        amk_config(contact={"friction_law": "regularised", "articular_friction_law": "return_map",
+                            "uzawa_tol_mm": 1e-4})
     with pytest.raises(ValueError, match="articular_friction_law = 'return_map': the rigid-body fast path"):
-        amk_config(material={"name": "rigid_j2rb"}, contact={"articular_friction_law": "return_map"})
+        amk_config(material={"name": "rigid_j2rb"}, contact={"friction_law": "regularised",
+                                                              "articular_friction_law": "return_map"})
     with pytest.raises(ValueError, match="uzawa_surfaces = 'tray': the tray's law contact.friction_law = "
                                          "'regularised' has no stick traction"):
-        amk_config(contact={"articular_friction_law": "return_map", "uzawa_iterations": 3,
-                            "uzawa_surfaces": "tray"})
+        amk_config(contact={"friction_law": "regularised", "articular_friction_law": "return_map",
+                            "uzawa_iterations": 3, "uzawa_surfaces": "tray"})
+
+
+def test_knee_friction_law_unset_takes_the_tray_finishs_settings_and_refuses_their_keys_alone():
+    from tkrwear_cli.config.knee import FINISH_LAWS, KneeRunConfig
+    from tkrwear_cli.stages.runconfig import with_overrides
+
+    from conftest import amk_config
+
+    cfg = amk_config()
+    assert cfg.contact.friction_law is None  # the dump keeps "unset", so a later tray_finish change re-resolves
+    for finish, law in FINISH_LAWS.items():
+        c = amk_config(contact={"tray_finish": finish}).contact.resolved()
+        assert c.law_settings() == {**c.law_settings(), **law} and c.friction_law == "return_map"
+        assert c.laws_in_use() == {"friction_law": "return_map", "articular_friction_law": "regularised"}
+    assert amk_config(contact={"tray_finish": "ti_grit_blasted"}).contact.resolved().uzawa_iterations == 10
+    assert cfg.contact.resolved().uzawa_iterations == 0
+    ti = with_overrides(cfg, ["contact.tray_finish=\"ti_grit_blasted\""], "conditions.ti")
+    assert ti.contact.resolved().law_settings() == amk_config(
+        contact={"tray_finish": "ti_grit_blasted"}).contact.resolved().law_settings()
+    assert KneeRunConfig.model_validate(cfg.model_dump()) == cfg
+    # the rigid fast path has only the regularised law
+    assert amk_config(material={"name": "rigid_j2rb"}, gait={"femur_ml": "fixed"}).contact.resolved(
+        rigid=True).laws_in_use() == {"friction_law": "regularised"}
+    # a key of the finish's settings without the law: refused in one line, naming the key
+    for key, value in (("tangential_stiffness_factor", 0.2), ("uzawa_iterations", 3),
+                       ("articular_friction_law", "return_map")):
+        with pytest.raises(ValueError, match=f"contact.{key} = .*given without contact.friction_law"):
+            amk_config(contact={key: value})
+    # given with the law, the keys are the user's
+    own = amk_config(contact={"friction_law": "return_map", "tangential_stiffness_factor": 0.2}).contact
+    assert own.resolved() is own and own.articular_law == "return_map"

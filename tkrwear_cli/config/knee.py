@@ -26,6 +26,22 @@ RIGID_UNREAD = ("gait.cycle_time_s", "gait.max_preconditioning_cycles", "gait.pr
 
 #: backside friction coefficient by tray finish (seed 3.3.2-3.3.3)
 TRAY_FRICTION = {"cocr_polished": 0.04, "ti_grit_blasted": 0.5}
+#: the friction-law settings of a deformable insert by tray finish, used when ``contact.friction_law`` is not
+#: given (``KneeContactSection.resolved``): exact stick on the tray (the return map; its elastic stick motion
+#: mu p / k_t, under 1 um on polished CoCr at k_t = 0.05 k_n, removed by the Uzawa loop on grit-blasted Ti, where
+#: mu p / k_t reaches about 10 um), the regularised law on the sliding condyles. Measured against the Uzawa-exact
+#: stick and the regularised law in docs/knee_gait.md ("Friction law by tray finish").
+FINISH_LAWS = {
+    "cocr_polished": {"friction_law": "return_map", "articular_friction_law": "regularised",
+                      "tangential_stiffness_factor": 0.05},
+    "ti_grit_blasted": {"friction_law": "return_map", "articular_friction_law": "regularised",
+                        "tangential_stiffness_factor": 0.1, "uzawa_iterations": 10, "uzawa_tol_mm": 1e-4,
+                        "uzawa_update": "in_newton", "uzawa_surfaces": "tray"},
+}
+#: the contact keys a finish's law settings set (refused with a value other than the default while
+#: ``contact.friction_law`` is not given)
+FINISH_LAW_KEYS = ("articular_friction_law", "tangential_stiffness_factor", *FrictionLawFields.UZAWA_KEYS,
+                   "uzawa_iterations")
 
 
 class KneeMaterialSection(Section):
@@ -80,6 +96,13 @@ class KneeContactSection(FrictionLawFields):
     friction_coefficient: float = Field(0.04, ge=0, le=1, description="Coulomb coefficient of the articular "
                                         "contact, CoCr femur on PE (the backside's follows contact.tray_finish)")
 
+    friction_law: Literal["regularised", "return_map"] | None = Field(
+        None, description="the friction law of the tray contact (backside, locks) and, without "
+        "articular_friction_law, of the condyles: regularised (Coulomb smoothed over slip_regularisation_mm; stuck "
+        "nodes creep) or return_map (exact stick: tangential penalty with radial return, contact/friction.py); "
+        "None: the tray finish's settings (config/knee.py FINISH_LAWS: the return map on the tray, plain on "
+        "cocr_polished at k_t 0.05 k_n, with the Uzawa loop on ti_grit_blasted; regularised on the condyles) on a "
+        "deformable insert, the regularised law on the rigid fast path; give it to set the law's other keys")
     tray_finish: Literal["cocr_polished", "ti_grit_blasted"] = "cocr_polished"
     penalty_stiffness_factor: float = Field(30.0, gt=0, le=1e4, description="penalty stiffness k_n = factor * E / "
                                             "size_contact_mm (N/mm^3)")
@@ -90,8 +113,22 @@ class KneeContactSection(FrictionLawFields):
         "(both surfaces). 'regularised' with friction_law = 'return_map' keeps exact stick on the tray only, "
         "where the insert sticks, and the cheaper smooth law on the articular surface, which slides")
 
+    def resolved(self, rigid: bool = False) -> "KneeContactSection":
+        """This section with ``friction_law`` set: itself when given; else a copy with the tray finish's law
+        settings (:data:`FINISH_LAWS`), or the regularised law for a rigid-body material (``rigid``)."""
+        if self.friction_law is not None:
+            return self
+        return self.model_copy(update={"friction_law": "regularised"} if rigid else FINISH_LAWS[self.tray_finish])
+
+    def law_settings(self) -> dict:
+        """The friction-law keys in effect, by name (for summaries: call on :meth:`resolved`)."""
+        keys = ("friction_law", "articular_friction_law", "slip_regularisation_mm", "tangential_stiffness_factor",
+                "uzawa_iterations", *self.UZAWA_KEYS)
+        return {k: getattr(self, k) for k in keys}
+
     def laws_in_use(self) -> dict:
-        """The friction law of the tray contact (``friction_law``) and of the articular contact."""
+        """The friction law of the tray contact (``friction_law``) and of the articular contact (call on
+        :meth:`resolved`)."""
         out = {"friction_law": self.friction_law}
         if self.articular_friction_law is not None:
             out["articular_friction_law"] = self.articular_friction_law
@@ -100,6 +137,14 @@ class KneeContactSection(FrictionLawFields):
     def check_law_keys(self, rigid_material: str | None = None) -> None:
         """As :meth:`FrictionLawFields.check_law_keys`; also refuse the Uzawa loop on the tray
         (``uzawa_surfaces = "tray"``) when the tray's law has no stick traction to update."""
+        if self.friction_law is None:
+            for key in FINISH_LAW_KEYS:
+                if not self.is_default(key):
+                    raise ValueError(f"contact.{key} = {getattr(self, key)!r}: given without contact.friction_law, "
+                                     f"whose absence means the tray finish's settings (FINISH_LAWS"
+                                     f"[{self.tray_finish!r}]); give contact.friction_law too")
+            self.resolved(rigid_material is not None).check_law_keys(rigid_material)
+            return
         super().check_law_keys(rigid_material)
         if self.uzawa_iterations > 0 and self.uzawa_surfaces == "tray" and self.friction_law != "return_map":
             raise ValueError(f"contact.uzawa_surfaces = 'tray': the tray's law contact.friction_law = "
@@ -107,7 +152,8 @@ class KneeContactSection(FrictionLawFields):
 
     @property
     def articular_law(self) -> str:
-        """The friction law of the articular contact: ``articular_friction_law``, else ``friction_law``."""
+        """The friction law of the articular contact: ``articular_friction_law``, else ``friction_law`` (call on
+        :meth:`resolved`)."""
         return self.articular_friction_law or self.friction_law
 
     @property

@@ -53,7 +53,8 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
                 f"knee gait solver: degree {degree} is not verified (vertex-quadrature contact puts all "
                 "contact force on vertex nodes; P2 gave a 45 % larger femur approach than P1 at h = 1.4 "
                 "and 2.5 mm); use degree=1, or allow_p2=True for experiments")
-        self.cfg = cfg
+        #: the run's config with the friction law in effect (contact.friction_law unset: the tray finish's)
+        self.cfg = cfg = cfg.model_copy(update={"contact": cfg.contact.resolved(cfg.material.is_rigid)})
         with gmsh_session("read") as gmsh:
             if comm.rank == 0:
                 gmsh.open(str(msh_path))
