@@ -1,4 +1,4 @@
-"""Frames per cycle and their spacing against 50 uniform frames (issue 13: less work per cycle).
+"""Frames per cycle and their spacing against 200 uniform frames (issue 13: less work per cycle).
 
 J2 insert on the AMK dovetail, polished CoCr, pin 0, ML free, the ISO 14243-3 cycle (approximate
 beyond 14 %, docs/loading.md), two cycles from the seated insert, serial, h = SIZE_CONTACT_MM. Per
@@ -6,15 +6,19 @@ case: Newton iterations (both cycles and the last), wall / CPU s, and the last c
 ML and IE ranges, cumulative backside micromotion, and the wear integrals of
 ``knee_mesh_convergence.wear_integrals`` on the articular and the backside surface (the Archard sum
 sum_f sum_i p S NA per cycle, N mm, and the energy_mo law's periodic volume per cycle, mm^3), each
-with its change (%) against the 50-uniform row.
+with its change (%) against the 200-uniform row (the reference: the frames are the load steps of a
+path-dependent friction problem, and 50 or 100 uniform frames are not converged on the energy_mo volume).
 
 Spacings: ``uniform`` (the shipped frames, percent 100 k / n); ``arc`` places the n frames at equal
 arc length of the cycle's normalised channels (flexion, axial force, AP, IE, each divided by its
 range) plus a floor of 0.25 of the mean rate; ``load`` the same with the motion channels weighted by
 F / F_max (frames where load and motion change together) and a floor of 0.1. Both adaptive rules are
-experiments of this benchmark, not package features (they lost to uniform frames: the .md says by
-how much). The AMK dimensions are assumptions (docs/geometry.md). Writes
+experiments of this benchmark, not package features (the .md says how far each lands from the
+reference). The AMK dimensions are assumptions (docs/geometry.md). Writes
 benchmarks/out/knee_frame_spacing.{csv,md}; nothing is asserted.
+
+Resume: rows already in ``benchmarks/out/knee_frame_spacing.csv`` with the same case name and mesh size are
+read back, and the tables are rewritten (atomically) after every case.
 
 Usage: ``python knee_frame_spacing.py [SIZE_CONTACT_MM]`` (default 2.5 mm).
 """
@@ -25,11 +29,11 @@ import sys
 
 import numpy as np
 
-from _common import machine_note, write_tables
+from _common import OUT, machine_note, read_typed_csv, write_tables
 
 #: (name, frames, spacing); the first is the reference
-CASES = (("u50", 50, "uniform"), ("u36", 36, "uniform"), ("u24", 24, "uniform"), ("arc24", 24, "arc"),
-         ("load24", 24, "load"))
+CASES = (("u200", 200, "uniform"), ("u100", 100, "uniform"), ("u50", 50, "uniform"), ("u36", 36, "uniform"), ("u24", 24, "uniform"),
+         ("arc24", 24, "arc"), ("load24", 24, "load"), ("load36", 36, "load"))
 COMPARED = ("ap_max_medial_um", "ap_max_lateral_um", "ml_range_um", "ie_range_deg", "cumulative_peak_um",
             "cumulative_mean_um", "archard_articular_nmm", "archard_backside_nmm", "energy_mo_articular_mm3",
             "energy_mo_backside_mm3")
@@ -94,20 +98,43 @@ def run_case(n: int, spacing: str, size_mm: float) -> dict:
     return row
 
 
+NAME = "knee_frame_spacing"
+TEXT, INTEGER = ("case", "spacing"), ("frames", "dofs", "newton_iterations", "newton_last_cycle")
+
+
+def read_rows(size_mm: float) -> list[dict]:
+    """The rows of the CSV at mesh size ``size_mm`` (a CSV without the size column: the size of its
+    ``# mesh size_contact_mm = ...`` line), typed; ``[]`` if there is none."""
+    path = OUT / f"{NAME}.csv"
+    rows = read_typed_csv(path, TEXT, INTEGER)
+    if rows and "size_contact_mm" not in rows[0]:
+        size = next(float(ln.split("=")[1].split("(")[0]) for ln in path.read_text().splitlines()
+                    if ln.startswith("# mesh size_contact_mm ="))
+        rows = [{"case": r["case"], "size_contact_mm": size, **r} for r in rows]
+    return [r for r in rows if r["size_contact_mm"] == size_mm]
+
+
 def main(size_mm: float) -> None:
+    done = {r["case"]: r for r in read_rows(size_mm)}
     rows = []
     for name, n, spacing in CASES:
-        row = {"case": name, **run_case(n, spacing, size_mm)}
-        ref = rows[0] if rows else row
-        for k in COMPARED:
-            row[f"{k}_change_pct"] = 100.0 * (row[k] / ref[k] - 1.0)
+        if name in done:
+            row = {k: v for k, v in done[name].items() if not k.endswith("_change_pct")}
+            print(name, "read back", flush=True)
+        else:
+            row = {"case": name, "size_contact_mm": size_mm, **run_case(n, spacing, size_mm)}
+            print(name, {k: round(row[k], 4) for k in ("newton_iterations", "wall_s", *COMPARED)}, flush=True)
         rows.append(row)
-        print(name, {k: round(row[k], 4) for k in ("newton_iterations", "wall_s", *COMPARED)}, flush=True)
-        write_tables("knee_frame_spacing", f"Frames per cycle and their spacing against 50 uniform frames "
+        ref = next((r for r in rows if r["case"] == CASES[0][0]), None)
+        for r in rows:
+            for k in COMPARED:
+                r[f"{k}_change_pct"] = 100.0 * (r[k] / ref[k] - 1.0) if ref else float("nan")
+        write_tables(NAME, f"Frames per cycle and their spacing against {CASES[0][1]} uniform frames "
                      f"(h {size_mm} mm)", rows, [
                          machine_note(), f"mesh size_contact_mm = {size_mm} (P1, {row['dofs']} DOFs)",
                          "J2, polished CoCr, pin 0, ML free, ISO 14243-3 (approximate beyond 14 %), 2 cycles from "
-                         "the seated insert; figures of the last cycle; *_change_pct against the u50 row",
+                         "the seated insert, the regularised friction law; figures of the last cycle; "
+                         f"*_change_pct against the {CASES[0][0]} row",
                          "archard_* = sum over frames and nodes of p S NA per cycle (N mm); energy_mo_* = the "
                          "default wear law's periodic volume per cycle (mm^3); both from knee_mesh_convergence",
                          "assumptions: AMK dimensions (docs/geometry.md)"])
