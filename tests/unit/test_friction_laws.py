@@ -212,3 +212,17 @@ def test_knee_friction_law_unset_takes_the_tray_finishs_settings_and_refuses_the
     # given with the law, the keys are the user's
     own = amk_config(contact={"friction_law": "return_map", "tangential_stiffness_factor": 0.2}).contact
     assert own.resolved() is own and own.articular_law == "return_map"
+
+
+def test_stick_motion_bound_is_mu_p_over_k_t_for_the_plain_return_map_and_the_uzawa_tolerance_with_it():
+    from tkrwear_cli.contact.friction import stick_motion_bound_um
+
+    from conftest import amk_config
+
+    cocr = amk_config().contact.resolved().law_settings()
+    # 0.04 x 10 MPa / (0.05 x 1e4 N/mm^3) = 8e-4 mm
+    assert stick_motion_bound_um(cocr, mu=0.04, pressure_max_mpa=10.0, k_n=1e4) == pytest.approx(0.8, rel=1e-12)
+    ti = amk_config(contact={"tray_finish": "ti_grit_blasted"}).contact.resolved().law_settings()
+    assert stick_motion_bound_um(ti, mu=0.5, pressure_max_mpa=10.0, k_n=1e4) == pytest.approx(0.1, rel=1e-12)
+    reg = amk_config(contact={"friction_law": "regularised"}).contact.law_settings()
+    assert stick_motion_bound_um(reg, mu=0.04, pressure_max_mpa=10.0, k_n=1e4) is None

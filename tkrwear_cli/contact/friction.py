@@ -145,3 +145,19 @@ def make_contact_law(name: str, *, k_n, mu: float, eps_slip_mm: float, k_t=None,
             raise ValueError("friction law 'return_map' needs a tangential stiffness k_t (N/mm^3)")
         return ReturnMapCoulomb(k_n, mu, k_t, g_act_mm)
     raise ValueError(f"friction law {name!r}: expected one of {', '.join(FRICTION_LAWS)}")
+
+
+def stick_motion_bound_um(law_settings: dict, *, mu: float, pressure_max_mpa: float, k_n: float) -> float | None:
+    """The most a stuck node of the tray contact can move in a (sub)step under its law (um), or None.
+
+    ``law_settings`` is ``KneeContactSection.law_settings()`` of the resolved section. The plain return map
+    moves a stuck node elastically by |t_T| / k_t <= mu p_max / k_t with k_t = ``tangential_stiffness_factor``
+    x ``k_n`` (N/mm^3; mu p in MPa, so the bound is in mm, x 1e3 here); with Uzawa updates the loop's stop test
+    bounds the remaining motion by ``uzawa_tol_mm`` on the surfaces it updates (the tray's in either
+    ``uzawa_surfaces`` setting). The regularised law has no bound: its stuck nodes creep (None).
+    """
+    if law_settings["friction_law"] != "return_map":
+        return None
+    if law_settings["uzawa_iterations"] > 0:
+        return 1e3 * float(law_settings["uzawa_tol_mm"])
+    return 1e3 * mu * pressure_max_mpa / (law_settings["tangential_stiffness_factor"] * k_n)

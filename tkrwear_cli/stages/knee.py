@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from tkrwear_cli.config.knee import RIGID_UNREAD
+from tkrwear_cli.contact.friction import stick_motion_bound_um
 from tkrwear_cli.errors import TkrwearError
 
 #: the FE gait's final state, written by simulate (pickle; read back only by this tool)
@@ -122,12 +123,16 @@ def knee_fields(cfg, msh_path: Path, progress=None, checkpoint=None, chain: dict
         row["reaction_force_n"] = r.femur_force_n
         rows.append(row)
     cum = np.asarray(res.cumulative_micromotion_mm) * 1000.0
+    law = cfg.contact.resolved(cfg.material.is_rigid).law_settings()
     meta = {
         "contact_model": "penalty-bordered-newton (femur condyles, tray plane and lock faces)", "source": "fe",
         "approximate_loading": True, "dofs": res.dofs, "penalty_stiffness_n_per_mm3": res.k_n,
         "element": "P1 tetrahedra", "tray_finish": cfg.contact.tray_finish,
         "backside_friction": cfg.contact.backside_friction,
-        "friction_law_settings": cfg.contact.resolved(cfg.material.is_rigid).law_settings(),
+        "friction_law_settings": law,
+        "stick_motion_bound_um": stick_motion_bound_um(
+            law, mu=cfg.contact.backside_friction, k_n=res.k_n,
+            pressure_max_mpa=max((r.max_pressure_backside_mpa for r in res.records), default=0.0)),
         "cycles_run": len(res.cycles),
         "preconditioning_converged": bool(res.preconditioning_converged),
         "cycle_summaries": [c.__dict__ for c in res.cycles], "resumed_from": res.resumed_from,
