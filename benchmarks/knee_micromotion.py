@@ -42,7 +42,12 @@ LAWS = {"regularised": {"friction_law": "regularised"},
         #: contact.friction_law unset: the tray finish's settings (config/knee.py FINISH_LAWS)
         "default": {},
         "exact_stick": {"friction_law": "return_map", "tangential_stiffness_factor": 0.1, "uzawa_iterations": 10,
-                        "uzawa_tol_mm": 1e-4, "uzawa_update": "in_newton", "uzawa_surfaces": "tray"}}
+                        "uzawa_tol_mm": 1e-4, "uzawa_update": "in_newton", "uzawa_surfaces": "tray"},
+        #: exact stick on the tray only (the condyles regularised, as in the defaults): against "default" on the
+        #: polished tray it isolates the plain return map's elastic stick motion mu p / k_t
+        "tray_exact_stick": {"friction_law": "return_map", "articular_friction_law": "regularised",
+                             "tangential_stiffness_factor": 0.1, "uzawa_iterations": 10, "uzawa_tol_mm": 1e-4,
+                             "uzawa_update": "in_newton", "uzawa_surfaces": "tray"}}
 #: the figures compared row by row between the laws (knee_micromotion_law_change.md)
 COMPARED = ("ap_max_medial_um", "ap_max_lateral_um", "ml_range_um", "ie_range_deg", "cumulative_peak_um",
             "cumulative_mean_um", "newton_iterations", "wall_s")
@@ -74,10 +79,11 @@ CASES = [
 
 
 def solve_case(material, finish, pin_c, rail_c, femur_ml="free", *, size_mm, design="amk_dovetail", lock=None,
-               law="regularised", gait=None):
+               law="regularised", gait=None, contact=None):
     """Mesh (cached under ``runs/bench``) and run the knee gait of one case.
 
-    ``gait`` adds settings to the gait section (e.g. ``{"n_frames": 24}``). Returns ``(cfg, result, wall_s,
+    ``gait`` adds settings to the gait section (e.g. ``{"n_frames": 24}``); ``contact``, if given, replaces the
+    contact settings of ``LAWS[law]`` (the tray finish stays ``finish``). Returns ``(cfg, result, wall_s,
     cpu_s)``: the run configuration, the ``KneeGaitResult``, and the wall and process CPU time of the gait run
     (s; the mesh build is not counted). Raises the run's ``ConvergenceError`` if it did not converge.
     """
@@ -94,7 +100,8 @@ def solve_case(material, finish, pin_c, rail_c, femur_ml="free", *, size_mm, des
         d["lock"]["pin_clearance_mm"], d["lock"]["rail_clearance_mm"] = pin_c, rail_c
     d["lock"].update(lock or {})
     cfg = KneeRunConfig.model_validate({**d, "material": {"name": material},
-                                        "contact": {"tray_finish": finish, **LAWS[law]},
+                                        "contact": {"tray_finish": finish,
+                                                    **(LAWS[law] if contact is None else contact)},
                                         "gait": {"femur_ml": femur_ml, **(gait or {})}})
     tag = "_".join(f"{k}{v}" for k, v in sorted((lock or {}).items()))
     msh = RUNS / f"micromotion_{design}_h{size_mm}_pin{pin_c}_rail{rail_c}{tag}.msh"
@@ -110,9 +117,10 @@ def solve_case(material, finish, pin_c, rail_c, femur_ml="free", *, size_mm, des
 
 
 def run_case(material, finish, pin_c, rail_c, femur_ml="free", *, size_mm, design="amk_dovetail", lock=None,
-             law="regularised"):
+             law="regularised", contact=None):
+    """One table row of :func:`solve_case` (``law`` names the row's friction law; ``contact`` as there)."""
     cfg, res, wall_s, _ = solve_case(material, finish, pin_c, rail_c, femur_ml, size_mm=size_mm, design=design,
-                                     lock=lock, law=law)
+                                     lock=lock, law=law, contact=contact)
     c = res.cycles[-1]
     last = [r for r in res.records if r.cycle == c.cycle]
     tx = [r.ml_translation_mm for r in last]
@@ -340,9 +348,9 @@ def write(rows, size_mm: float, law: str):
                 "for comparison only", f"plot: {name}.png",
                 f"friction law {law!r}: contact settings {settings_note(law)}"]
     write_tables(name, f"Backside micromotion of the AMK (seed 3.3), friction law {law}", table, comments)
-    for against in ("regularised", "exact_stick"):
-        if against == law or (law, against) == ("regularised", "exact_stick") or \
-                not (OUT / f"{table_name(against)}.csv").is_file():
+    # every law against the regularised one; the defaults also against both exact-stick variants
+    for against in ("regularised", "exact_stick", "tray_exact_stick") if law == "default" else ("regularised",):
+        if against == law or not (OUT / f"{table_name(against)}.csv").is_file():
             continue
         write_tables(change_name(law, against), f"Backside micromotion: {law} against {against}",
                      law_change(rows, law, against),
