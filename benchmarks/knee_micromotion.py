@@ -47,7 +47,15 @@ LAWS = {"regularised": {"friction_law": "regularised"},
         #: polished tray it isolates the plain return map's elastic stick motion mu p / k_t
         "tray_exact_stick": {"friction_law": "return_map", "articular_friction_law": "regularised",
                              "tangential_stiffness_factor": 0.1, "uzawa_iterations": 10, "uzawa_tol_mm": 1e-4,
-                             "uzawa_update": "in_newton", "uzawa_surfaces": "tray"}}
+                             "uzawa_update": "in_newton", "uzawa_surfaces": "tray"},
+        #: candidates for the polished tray's default (issue 16; knee_friction_law_cocr.py screens them at pin 0)
+        "tray_uzawa_1um": {"friction_law": "return_map", "articular_friction_law": "regularised",
+                           "tangential_stiffness_factor": 0.03, "uzawa_iterations": 10, "uzawa_tol_mm": 1e-3,
+                           "uzawa_update": "in_newton", "uzawa_surfaces": "tray"},
+        "tray_plain_kt0.1": {"friction_law": "return_map", "articular_friction_law": "regularised",
+                             "tangential_stiffness_factor": 0.1},
+        "tray_plain_kt0.05": {"friction_law": "return_map", "articular_friction_law": "regularised",
+                              "tangential_stiffness_factor": 0.05}}
 #: the figures compared row by row between the laws (knee_micromotion_law_change.md)
 COMPARED = ("ap_max_medial_um", "ap_max_lateral_um", "ml_range_um", "ie_range_deg", "cumulative_peak_um",
             "cumulative_mean_um", "newton_iterations", "wall_s")
@@ -348,8 +356,8 @@ def write(rows, size_mm: float, law: str):
                 "for comparison only", f"plot: {name}.png",
                 f"friction law {law!r}: contact settings {settings_note(law)}"]
     write_tables(name, f"Backside micromotion of the AMK (seed 3.3), friction law {law}", table, comments)
-    # every law against the regularised one; the defaults also against both exact-stick variants
-    for against in ("regularised", "exact_stick", "tray_exact_stick") if law == "default" else ("regularised",):
+    # every law against the regularised one and both exact-stick variants (those it is not, whose table exists)
+    for against in ("regularised", "exact_stick", "tray_exact_stick"):
         if against == law or not (OUT / f"{table_name(against)}.csv").is_file():
             continue
         write_tables(change_name(law, against), f"Backside micromotion: {law} against {against}",

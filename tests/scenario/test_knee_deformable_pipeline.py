@@ -30,13 +30,8 @@ def test_deformable_knee_gait_through_the_cli(tmp_path):
     assert s["resumed_from"] == {"cycle": 1, "frame": 1}, s["resumed_from"]
     assert not (r / "simulate.partial").exists()
     assert s["material"] == "j2" and s["surfaces"] == ["articular", "backside"]
-    # the polished tray's default law, stated with its regularisation: mu p_max / k_t over every frame run
-    law = s["friction_law_settings"]
-    assert (law["friction_law"], law["articular_friction_law"], law["uzawa_iterations"]) == \
-        ("return_map", "regularised", 0)
-    p_max = max(fr["max_pressure_backside_mpa"] for fr in s["frames"])  # the last cycle's: a lower bound
-    assert s["stick_motion_bound_um"] >= 1e3 * 0.04 * p_max / (law["tangential_stiffness_factor"] *
-                                                             s["penalty_stiffness_n_per_mm3"]) > 0
+    # the polished tray's default law, stated: the regularised one, whose stuck nodes creep (no stick bound)
+    assert s["friction_law_settings"]["friction_law"] == "regularised" and s["stick_motion_bound_um"] is None
     for key in ("ap_micromotion_medial_um", "ap_micromotion_lateral_um", "ml_micromotion_um", "ie_rotation_deg",
                 "cumulative_backside_max_um", "cumulative_backside_mean_um"):
         assert np.isfinite(s[key]) and s[key] >= 0, key

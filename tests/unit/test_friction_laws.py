@@ -193,10 +193,11 @@ def test_knee_friction_law_unset_takes_the_tray_finishs_settings_and_refuses_the
     assert cfg.contact.friction_law is None  # the dump keeps "unset", so a later tray_finish change re-resolves
     for finish, law in FINISH_LAWS.items():
         c = amk_config(contact={"tray_finish": finish}).contact.resolved()
-        assert c.law_settings() == {**c.law_settings(), **law} and c.friction_law == "return_map"
-        assert c.laws_in_use() == {"friction_law": "return_map", "articular_friction_law": "regularised"}
-    assert amk_config(contact={"tray_finish": "ti_grit_blasted"}).contact.resolved().uzawa_iterations == 10
-    assert cfg.contact.resolved().uzawa_iterations == 0
+        assert c.law_settings() == {**c.law_settings(), **law}
+    ti = amk_config(contact={"tray_finish": "ti_grit_blasted"}).contact.resolved()
+    assert ti.laws_in_use() == {"friction_law": "return_map", "articular_friction_law": "regularised"}
+    assert ti.uzawa_iterations == 10 and ti.uzawa_surfaces == "tray"
+    assert cfg.contact.resolved().laws_in_use() == {"friction_law": "regularised"}
     ti = with_overrides(cfg, ["contact.tray_finish=\"ti_grit_blasted\""], "conditions.ti")
     assert ti.contact.resolved().law_settings() == amk_config(
         contact={"tray_finish": "ti_grit_blasted"}).contact.resolved().law_settings()
@@ -219,10 +220,11 @@ def test_stick_motion_bound_is_mu_p_over_k_t_for_the_plain_return_map_and_the_uz
 
     from conftest import amk_config
 
-    cocr = amk_config().contact.resolved().law_settings()
+    plain = amk_config(contact={"friction_law": "return_map", "tangential_stiffness_factor": 0.05}).contact
     # 0.04 x 10 MPa / (0.05 x 1e4 N/mm^3) = 8e-4 mm
-    assert stick_motion_bound_um(cocr, mu=0.04, pressure_max_mpa=10.0, k_n=1e4) == pytest.approx(0.8, rel=1e-12)
+    assert stick_motion_bound_um(plain.law_settings(), mu=0.04, pressure_max_mpa=10.0, k_n=1e4) == \
+        pytest.approx(0.8, rel=1e-12)
     ti = amk_config(contact={"tray_finish": "ti_grit_blasted"}).contact.resolved().law_settings()
     assert stick_motion_bound_um(ti, mu=0.5, pressure_max_mpa=10.0, k_n=1e4) == pytest.approx(0.1, rel=1e-12)
-    reg = amk_config(contact={"friction_law": "regularised"}).contact.law_settings()
-    assert stick_motion_bound_um(reg, mu=0.04, pressure_max_mpa=10.0, k_n=1e4) is None
+    cocr = amk_config().contact.resolved().law_settings()  # the polished tray's default: regularised
+    assert stick_motion_bound_um(cocr, mu=0.04, pressure_max_mpa=10.0, k_n=1e4) is None

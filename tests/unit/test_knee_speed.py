@@ -4,7 +4,7 @@ A coarse P1 insert (h = 2.5 mm) through a short J2 load-unload sequence with AP 
 each speed-up is run against the default (``solver.linear = "lu"``, full-rank MUMPS) and the
 records must agree to the Newton's tolerance (force residual 1e-6 F), the micromotion to 1e-6
 relative (plus 1e-6 um). The runs use the regularised friction law: its stick stiffness mu p / eps (eps 0.1 um)
-pins the converged state that tightly; under the return map's k_t = 0.05 k_n (the polished tray's default) the
+pins the converged state that tightly; under the return map at k_t = 0.05 k_n the
 same force tolerance leaves 2.4e-5 relative on the AP micromotion between two linear solvers (measured).
 """
 

@@ -27,13 +27,15 @@ RIGID_UNREAD = ("gait.cycle_time_s", "gait.max_preconditioning_cycles", "gait.pr
 #: backside friction coefficient by tray finish (seed 3.3.2-3.3.3)
 TRAY_FRICTION = {"cocr_polished": 0.04, "ti_grit_blasted": 0.5}
 #: the friction-law settings of a deformable insert by tray finish, used when ``contact.friction_law`` is not
-#: given (``KneeContactSection.resolved``): exact stick on the tray (the return map; its elastic stick motion
-#: mu p / k_t, under 1 um on polished CoCr at k_t = 0.05 k_n, removed by the Uzawa loop on grit-blasted Ti, where
-#: mu p / k_t reaches about 10 um), the regularised law on the sliding condyles. Measured against the Uzawa-exact
-#: stick and the regularised law in docs/knee_gait.md ("Friction law by tray finish").
+#: given (``KneeContactSection.resolved``). Grit-blasted Ti (mu 0.5, most of the backside sticks): exact stick on
+#: the tray (the return map with the Uzawa loop; the regularised law's creep put AP 4-7 % high there and cost 46 %
+#: more iterations), the regularised law on the sliding condyles. Polished CoCr (mu 0.04, most of the backside
+#: slides): the regularised law, within -4.3 ... +1.2 % of exact stick on AP at 0.4-0.8 x its iterations; the
+#: plain return map (k_t 0.05 k_n), as cheap, was 5-14 % off exact stick with the femur's ML held and moved a worn
+#: update's backside volume by 5 % between 1 and 2 MPI ranks (a cut-back changes its path). Measured in
+#: docs/knee_gait.md ("Friction law by tray finish").
 FINISH_LAWS = {
-    "cocr_polished": {"friction_law": "return_map", "articular_friction_law": "regularised",
-                      "tangential_stiffness_factor": 0.05},
+    "cocr_polished": {"friction_law": "regularised"},
     "ti_grit_blasted": {"friction_law": "return_map", "articular_friction_law": "regularised",
                         "tangential_stiffness_factor": 0.1, "uzawa_iterations": 10, "uzawa_tol_mm": 1e-4,
                         "uzawa_update": "in_newton", "uzawa_surfaces": "tray"},
@@ -100,9 +102,10 @@ class KneeContactSection(FrictionLawFields):
         None, description="the friction law of the tray contact (backside, locks) and, without "
         "articular_friction_law, of the condyles: regularised (Coulomb smoothed over slip_regularisation_mm; stuck "
         "nodes creep) or return_map (exact stick: tangential penalty with radial return, contact/friction.py); "
-        "None: the tray finish's settings (config/knee.py FINISH_LAWS: the return map on the tray, plain on "
-        "cocr_polished at k_t 0.05 k_n, with the Uzawa loop on ti_grit_blasted; regularised on the condyles) on a "
-        "deformable insert, the regularised law on the rigid fast path; give it to set the law's other keys")
+        "None: the tray finish's settings (config/knee.py FINISH_LAWS: regularised on cocr_polished; on "
+        "ti_grit_blasted exact stick on the tray, the return map with the Uzawa loop, and regularised on the "
+        "condyles) on a deformable insert, the regularised law on the rigid fast path; give it to set the law's "
+        "other keys")
     tray_finish: Literal["cocr_polished", "ti_grit_blasted"] = "cocr_polished"
     penalty_stiffness_factor: float = Field(30.0, gt=0, le=1e4, description="penalty stiffness k_n = factor * E / "
                                             "size_contact_mm (N/mm^3)")
