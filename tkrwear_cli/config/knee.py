@@ -30,10 +30,11 @@ TRAY_FRICTION = {"cocr_polished": 0.04, "ti_grit_blasted": 0.5}
 #: given (``KneeContactSection.resolved``). Grit-blasted Ti (mu 0.5, most of the backside sticks): exact stick on
 #: the tray (the return map with the Uzawa loop; the regularised law's creep put AP 4-7 % high there and cost 46 %
 #: more iterations), the regularised law on the sliding condyles. Polished CoCr (mu 0.04, most of the backside
-#: slides): the regularised law, within -4.3 ... +1.2 % of exact stick on AP at 0.4-0.8 x its iterations; the
-#: plain return map (k_t 0.05 k_n), as cheap, was 5-14 % off exact stick with the femur's ML held and moved a worn
-#: update's backside volume by 5 % between 1 and 2 MPI ranks (a cut-back changes its path). Measured in
-#: docs/knee_gait.md ("Friction law by tray finish").
+#: slides): the regularised law, within -4.9 ... +4.4 % (medial) and -6.8 ... +5.4 % (lateral) of the tray's
+#: exact stick on AP over 13 rows (7 within 1 %) at 0.45-0.90 x its iterations; the plain return map (k_t 0.05 k_n),
+#: as cheap, was 5-14 % off with the femur's ML held and moved a worn update's backside volume by 5 % between 1 and
+#: 2 MPI ranks (a cut-back changes its path; exact stick on Ti: 2e-4). Measured in docs/knee_gait.md ("Friction law
+#: by tray finish").
 FINISH_LAWS = {
     "cocr_polished": {"friction_law": "regularised"},
     "ti_grit_blasted": {"friction_law": "return_map", "articular_friction_law": "regularised",
