@@ -103,15 +103,8 @@ TEXT, INTEGER = ("case", "spacing"), ("frames", "dofs", "newton_iterations", "ne
 
 
 def read_rows(size_mm: float) -> list[dict]:
-    """The rows of the CSV at mesh size ``size_mm`` (a CSV without the size column: the size of its
-    ``# mesh size_contact_mm = ...`` line), typed; ``[]`` if there is none."""
-    path = OUT / f"{NAME}.csv"
-    rows = read_typed_csv(path, TEXT, INTEGER)
-    if rows and "size_contact_mm" not in rows[0]:
-        size = next(float(ln.split("=")[1].split("(")[0]) for ln in path.read_text().splitlines()
-                    if ln.startswith("# mesh size_contact_mm ="))
-        rows = [{"case": r["case"], "size_contact_mm": size, **r} for r in rows]
-    return [r for r in rows if r["size_contact_mm"] == size_mm]
+    """The rows of the CSV at mesh size ``size_mm``, typed; ``[]`` if there is none."""
+    return [r for r in read_typed_csv(OUT / f"{NAME}.csv", TEXT, INTEGER) if r["size_contact_mm"] == size_mm]
 
 
 def main(size_mm: float) -> None:

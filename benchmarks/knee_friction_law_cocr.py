@@ -18,24 +18,20 @@ import sys
 import time
 
 from _common import OUT, machine_note, read_typed_csv, write_tables
+from knee_micromotion import LAWS
 
-ART = {"articular_friction_law": "regularised"}
-UZAWA = {"uzawa_iterations": 10, "uzawa_update": "in_newton", "uzawa_surfaces": "tray"}
 #: case -> the contact settings (the tray finish is added); "regularised" and "tray_exact" are the references
 CASES = {
-    "regularised": {"friction_law": "regularised"},
+    "regularised": LAWS["regularised"],
     "regularised_eps3e-5": {"friction_law": "regularised", "slip_regularisation_mm": 3e-5},
-    "tray_exact": {"friction_law": "return_map", **ART, "tangential_stiffness_factor": 0.1, **UZAWA,
-                   "uzawa_tol_mm": 1e-4},
-    "uzawa_tol1e-3": {"friction_law": "return_map", **ART, "tangential_stiffness_factor": 0.1, **UZAWA,
-                      "uzawa_tol_mm": 1e-3},
-    "uzawa_tol1e-3_kt0.03": {"friction_law": "return_map", **ART, "tangential_stiffness_factor": 0.03, **UZAWA,
-                             "uzawa_tol_mm": 1e-3},
-    "plain_kt0.1": {"friction_law": "return_map", **ART, "tangential_stiffness_factor": 0.1},
-    "plain_kt0.05": {"friction_law": "return_map", **ART, "tangential_stiffness_factor": 0.05},
-    "plain_kt0.03": {"friction_law": "return_map", **ART, "tangential_stiffness_factor": 0.03},
-    "plain_kt0.01": {"friction_law": "return_map", **ART, "tangential_stiffness_factor": 0.01},
-    "defaults": {},
+    "tray_exact": LAWS["tray_exact_stick"],
+    "uzawa_tol1e-3": {**LAWS["tray_exact_stick"], "uzawa_tol_mm": 1e-3},
+    "uzawa_tol1e-3_kt0.03": LAWS["tray_uzawa_1um"],
+    "plain_kt0.1": LAWS["tray_plain_kt0.1"],
+    "plain_kt0.05": LAWS["tray_plain_kt0.05"],
+    "plain_kt0.03": {**LAWS["tray_plain_kt0.05"], "tangential_stiffness_factor": 0.03},
+    "plain_kt0.01": {**LAWS["tray_plain_kt0.05"], "tangential_stiffness_factor": 0.01},
+    "defaults": LAWS["default"],
 }
 FIGURES = ("ap_max_medial_um", "ap_max_lateral_um", "ml_range_um", "ie_range_deg", "cumulative_peak_um",
            "cumulative_mean_um")

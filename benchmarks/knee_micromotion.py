@@ -37,17 +37,17 @@ import time
 
 from _common import OUT, ROOT, RUNS, atomic_write_text, machine_note, option, typed_value, write_tables
 
+from tkrwear_cli.config.knee import FINISH_LAWS
+
 #: the friction laws of ``--law``: the contact settings each one adds (benchmarks/out/knee_friction_law.md)
 LAWS = {"regularised": {"friction_law": "regularised"},
         #: contact.friction_law unset: the tray finish's settings (config/knee.py FINISH_LAWS)
         "default": {},
         "exact_stick": {"friction_law": "return_map", "tangential_stiffness_factor": 0.1, "uzawa_iterations": 10,
                         "uzawa_tol_mm": 1e-4, "uzawa_update": "in_newton", "uzawa_surfaces": "tray"},
-        #: exact stick on the tray only (the condyles regularised, as in the defaults): against "default" on the
-        #: polished tray it isolates the plain return map's elastic stick motion mu p / k_t
-        "tray_exact_stick": {"friction_law": "return_map", "articular_friction_law": "regularised",
-                             "tangential_stiffness_factor": 0.1, "uzawa_iterations": 10, "uzawa_tol_mm": 1e-4,
-                             "uzawa_update": "in_newton", "uzawa_surfaces": "tray"},
+        #: exact stick on the tray only, the condyles regularised: the grit-blasted tray's default settings, run
+        #: on either tray (the reference of the polished tray's candidates below)
+        "tray_exact_stick": dict(FINISH_LAWS["ti_grit_blasted"]),
         #: candidates for the polished tray's default (issue 16; knee_friction_law_cocr.py screens them at pin 0)
         "tray_uzawa_1um": {"friction_law": "return_map", "articular_friction_law": "regularised",
                            "tangential_stiffness_factor": 0.03, "uzawa_iterations": 10, "uzawa_tol_mm": 1e-3,
@@ -234,8 +234,6 @@ def settings_note(law: str) -> str:
     """The contact settings of ``law`` as the tables state them."""
     if LAWS[law]:
         return str(LAWS[law])
-    from tkrwear_cli.config.knee import FINISH_LAWS
-
     return f"the defaults: contact.friction_law unset, the tray finish's settings {FINISH_LAWS}"
 
 
