@@ -38,6 +38,7 @@ CONFIGS = {
     "lu": [],
     "frozen_lu_gmres": ['solver.linear="frozen_lu_gmres"'],
     "lu_blr_1e-8": ["solver.mumps_blr_tolerance=1e-8"],
+    "lu_full_tangent": ['solver.tangent_assembly="full"'],
 }
 
 
@@ -132,8 +133,11 @@ def main(levels, ranks_list, configs):
                 "AMK dovetail, J2 (seed Table 3), CoCr tray mu 0.04, ISO 14243-3 (approximate beyond 14 %), "
                 f"{FRAMES} frames per cycle; cycle 1 = preconditioning (seated start, force-matching / secant "
                 "predictors), cycle 2 = every frame predicted from cycle 1's increment",
-                "configs: lu = the shipped default (MUMPS LU of every tangent); frozen_lu_gmres = solver.linear "
-                "'frozen_lu_gmres'; lu_blr_1e-8 = solver.mumps_blr_tolerance = 1e-8",
+                "configs: lu = the shipped default (MUMPS LU of every tangent, the 1 + m solves in one MatMatSolve, "
+                "solver.tangent_assembly 'split'); frozen_lu_gmres = solver.linear "
+                "'frozen_lu_gmres'; lu_blr_1e-8 = solver.mumps_blr_tolerance = 1e-8; lu_full_tangent = "
+                "solver.tangent_assembly 'full' (the whole Jacobian form every iteration: the code before the split "
+                "tangent)",
                 "shares: wall time of the cycle in MUMPS factorisation + solves (of it: the numeric factorisation), "
                 "matrix assembly, residual (J2 update + vector assembly); the rest is predictors, sampling and output",
                 "symbolic_analyses_run / numeric_factorisations_run: PETSc MatLUFactorSym / MatLUFactorNum events "

@@ -1,7 +1,8 @@
 """Speed-ups of the deformable knee gait give the plain Newton + LU converged state (issue 13).
 
 A coarse P1 insert (h = 2.5 mm) through a short J2 load-unload sequence with AP and IE motion;
-each speed-up is run against the default (``solver.linear = "lu"``, full-rank MUMPS) and the
+each speed-up is run against the default (``solver.linear = "lu"``, full-rank MUMPS, ``solver.tangent_assembly =
+"split"``) and the
 records must agree to the Newton's tolerance (force residual 1e-6 F), the micromotion to 1e-6
 relative (plus 1e-6 um). The runs use the regularised friction law: its stick stiffness mu p / eps (eps 0.1 um)
 pins the converged state that tightly; under the return map at k_t = 0.05 k_n the
@@ -70,6 +71,16 @@ def test_frozen_lu_gmres_gives_the_lu_state_with_fewer_factorisations(mesh, plai
     assert cp["factorisations"] == cp["tangents"]  # lu: one factorisation per Newton iteration
     assert cf["factorisations"] < cf["tangents"] and cf["krylov_iterations"] > 0
 
+
+
+def test_split_tangent_gives_the_full_assembly_state_on_the_same_newton_path(mesh, plain):
+    """``solver.tangent_assembly``: the default ``split`` (reference cell stiffness once, the plastic cells and the
+    contact terms per iteration) against the whole form every iteration: the same matrix up to round-off, so the
+    same Newton iterations per frame and the same converged state to 1e-9 relative."""
+    full = run_knee_gait(_cfg(tangent_assembly="full"), mesh, frames=FRAMES, cycles=1)
+    assert [r.newton_iterations for r in full.records] == [r.newton_iterations for r in plain.records]
+    _same_state(full, plain, rtol=1e-9)
+    assert max(r.max_plastic_strain for r in plain.records) > 0  # the plastic cells were assembled on their own
 
 
 def test_mumps_blr_gives_the_lu_state(mesh, plain):

@@ -13,7 +13,8 @@ OTHER = {"gait.cycle_time_s": 2.0, "gait.max_preconditioning_cycles": 2, "gait.p
          "wear.mode_mechanism_backside": 0.1, "solver.max_newton_iterations": 30, "solver.newton_rtol": 1e-8,
          "solver.newton_atol": 1e-7, "solver.force_rtol": 1e-3, "solver.max_force_iterations": 10,
          "solver.max_cutbacks": 2, "solver.prefer_cycle_predictor": False, "solver.line_search": "basic",
-         "solver.linear": "frozen_lu_gmres", "solver.mumps_blr_tolerance": 1e-6}
+         "solver.linear": "frozen_lu_gmres", "solver.mumps_blr_tolerance": 1e-6,
+         "solver.tangent_assembly": "full"}
 
 
 def test_every_unread_key_has_a_case():

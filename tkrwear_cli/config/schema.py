@@ -200,6 +200,10 @@ class SolverSection(Section):
     mumps_blr_tolerance: float = Field(
         0.0, ge=0, lt=1e-2, description="deformable knee gait: MUMPS block low-rank dropping tolerance "
         "(CNTL(7)); 0 = full-rank factors")
+    tangent_assembly: Literal["split", "full"] = Field(
+        "split", description="deformable knee gait: split = the reference cell stiffness assembled once, per "
+        "iteration only the cells whose material tangent differs from it and the contact terms (the same "
+        "matrix up to round-off; fem/split_tangent.py); full = the whole Jacobian form every iteration")
 
 
 class RunConfig(Section):
@@ -218,8 +222,9 @@ class RunConfig(Section):
     @model_validator(mode="after")
     def _knee_only_solver_settings(self):
         s = self.solver
-        if s.linear != "lu" or s.mumps_blr_tolerance != 0.0:
-            raise ValueError("solver.linear / solver.mumps_blr_tolerance: read by the deformable knee gait only; "
+        if s.linear != "lu" or s.mumps_blr_tolerance != 0.0 or s.tangent_assembly != "split":
+            raise ValueError("solver.linear / solver.mumps_blr_tolerance / solver.tangent_assembly: read by the "
+                             "deformable knee gait only; "
                              "the benchmark indentation uses PETSc SNES with LU (remove the keys)")
         return self
 

@@ -77,6 +77,8 @@ class BorderedNewton:
     G : per equation, the UFL scalar functional G_i.
     C : per equation, the UFL vector form dG_i/du.
     D : D[i][j], the UFL scalar form dG_i/dp_j (``None`` for zero).
+    tangent : optional assembler of K (``create_matrix()``, ``assemble(A)``, ``destroy()``; e.g.
+        ``fem.split_tangent.SplitTangent``) used instead of the one-pass assembly of ``K`` (then None).
     prefix : PETSc options prefix of the LU solver.
     before_assembly : called after ``u`` changes and before any assembly (material update).
     linear : one of ``LINEAR_SOLVERS`` (module docstring).
@@ -90,7 +92,7 @@ class BorderedNewton:
                  before_assembly: Callable | None = None, weights: Sequence[float] | None = None,
                  max_param_step: float = 0.25, max_backtracks: int = 4, free_steps: int = 0,
                  free_growth: float = 1e6, memory: int = 1, linear: str = "lu", blr_tolerance: float = 0.0,
-                 scalar_terms: Callable | None = None):
+                 scalar_terms: Callable | None = None, tangent=None):
         if linear not in LINEAR_SOLVERS:
             raise ValueError(f"linear = {linear!r}: not one of {LINEAR_SOLVERS}")
         if not blr_tolerance >= 0.0:
@@ -100,18 +102,27 @@ class BorderedNewton:
         self.scalar_terms = scalar_terms
         self.m = len(self.params)
         self.comm = u.function_space.mesh.comm
-        self.R, self.K = fem.form(R), fem.form(K)
+        if (K is None) == (tangent is None):
+            raise ValueError("BorderedNewton: give the Jacobian K or a tangent assembler, not both")
+        self.tangent = tangent
+        self.R, self.K = fem.form(R), None if K is None else fem.form(K)
         self.B = [fem.form(b) for b in B]
         self.C = [fem.form(c) for c in C]
         self.G = [fem.form(g) for g in G]
         self.D = [[None if d is None else fem.form(d) for d in row] for row in D]
-        self.A = fpetsc.create_matrix(self.K)
+        self.A = fpetsc.create_matrix(self.K) if tangent is None else tangent.create_matrix()
         V = u.function_space
         self.b = fpetsc.create_vector(V)
         self.vB = [fpetsc.create_vector(V) for _ in range(self.m)]
         self.vC = [fpetsc.create_vector(V) for _ in range(self.m)]
         self.z = [fpetsc.create_vector(V) for _ in range(self.m + 1)]
         self.du = fpetsc.create_vector(V)
+        # lu: the 1 + m right-hand sides solved together (one MatMatSolve: 0.034 s against 0.105 s for four
+        # solves at mesh level medium, serial)
+        n_loc, n_glob = self.b.getLocalSize(), self.b.getSize()
+        self._rhs = PETSc.Mat().createDense(((n_loc, n_glob), (None, self.m + 1)), comm=self.comm)
+        self._rhs.setUp()
+        self._sol = self._rhs.duplicate()
         self.hook = before_assembly or (lambda: None)
         self.weights = np.ones(self.m) if weights is None else np.asarray(weights, float)
         self.max_param_step = np.broadcast_to(np.asarray(max_param_step, float), (self.m,)).copy()
@@ -224,9 +235,12 @@ class BorderedNewton:
                 return BorderedResult(True, it - 1, rn, tuple(g), "converged")
             # -- tangent blocks
             t0 = time.perf_counter()
-            self.A.zeroEntries()
-            fpetsc.assemble_matrix(self.A, self.K)
-            self.A.assemble()
+            if self.tangent is None:
+                self.A.zeroEntries()
+                fpetsc.assemble_matrix(self.A, self.K)
+                self.A.assemble()
+            else:
+                self.tangent.assemble(self.A)
             for v, f in zip(self.vB, self.B):
                 self._vec(v, f)
             for v, f in zip(self.vC, self.C):
@@ -238,18 +252,10 @@ class BorderedNewton:
             self.counts["tangents"] += 1
             if it == 1 or self.linear == "lu":
                 self._stale = True  # lu: every iteration; frozen_lu_gmres: each solve's first
-            self.b.scale(-1.0)
-            ok = self._linear_solve(self.b, self.z[0])
-            self.b.scale(-1.0)
-            if not ok:
-                self.timing["factor_solve"] += time.perf_counter() - t1
-                return BorderedResult(False, it, rn, tuple(g), f"LU failed ({self.ksp.getConvergedReason()})")
-            for j in range(self.m):
-                self.vB[j].scale(-1.0)
-                if not self._linear_solve(self.vB[j], self.z[j + 1]):
-                    self.timing["factor_solve"] += time.perf_counter() - t1
-                    return BorderedResult(False, it, rn, tuple(g), f"LU failed ({self.ksp.getConvergedReason()})")
+            ok = self._solve_all([self.b, *self.vB], self.z)
             self.timing["factor_solve"] += time.perf_counter() - t1
+            if not ok:
+                return BorderedResult(False, it, rn, tuple(g), f"LU failed ({self.ksp.getConvergedReason()})")
             # -- Schur complement S = D + C Z, rhs = -(G - g) - C z0
             S = D.copy()
             rhs = -g.copy()
@@ -309,6 +315,34 @@ class BorderedNewton:
         self.timing["factorisation"] += time.perf_counter() - t
         self.counts["factorisations"] += 1
         self._stale = False
+
+    def _solve_all(self, rhs: list, x: list) -> bool:
+        """x_k = -K^-1 rhs_k for all k (z0 from R, Z_j from B_j); False when a solve failed.
+
+        lu: one MatMatSolve with the MUMPS factors of the current K; frozen_lu_gmres: one GMRES per rhs."""
+        if self.linear != "lu":
+            for r, xk in zip(rhs, x):
+                r.scale(-1.0)
+                ok = self._linear_solve(r, xk)
+                r.scale(-1.0)
+                if not ok:
+                    return False
+            return True
+        if self._stale:
+            self._factorise()
+        if self.ksp.getPC().getFailedReason() != 0:
+            return False
+        B = self._rhs.getDenseArray(readonly=False)
+        for k, r in enumerate(rhs):
+            B[:, k] = -r.getArray(readonly=True)
+        self.ksp.matSolve(self._rhs, self._sol)
+        X = self._sol.getDenseArray(readonly=True)
+        self.counts["linear_solves"] += len(rhs)
+        if not np.all(np.isfinite(X)):
+            return False
+        for k, xk in enumerate(x[: len(rhs)]):
+            xk.getArray()[:] = X[:, k]
+        return True
 
     def _linear_solve(self, rhs, x) -> bool:
         """x = K^-1 rhs with the configured linear solver; False when it failed."""
@@ -386,7 +420,7 @@ class BorderedNewton:
     def petsc_objects(self) -> list:
         """The PETSc objects this solver created: the KSP (its PC holds the MUMPS factors), the tangent
         matrix and the work vectors."""
-        return [self.ksp, self.A, self.b, *self.vB, *self.vC, *self.z, self.du]
+        return [self.ksp, self.A, self.b, *self.vB, *self.vC, *self.z, self.du, self._rhs, self._sol]
 
     def destroy(self) -> None:
         """Free the PETSc objects of ``petsc_objects`` now (collective: every rank of the mesh calls it).
@@ -400,6 +434,8 @@ class BorderedNewton:
         """
         for o in self.petsc_objects():
             o.destroy()
+        if self.tangent is not None:
+            self.tangent.destroy()
 
 
 def _live_pivots(S: np.ndarray) -> np.ndarray:

@@ -21,7 +21,8 @@ from mpi4py import MPI
 from tkrwear_cli.contact.friction import make_contact_law
 from tkrwear_cli.contact.penalty import tangential_slip
 from tkrwear_cli.contact.surfaces import Plane
-from tkrwear_cli.fem.mandel import strain_mandel, tangent_matrix
+from tkrwear_cli.fem.mandel import strain_mandel
+from tkrwear_cli.fem.split_tangent import cell_stiffness
 from tkrwear_cli.contact.rigid_parts import Intersection, RoundedRectWall
 
 G_ACT = 1e-6  #: mm, gap below which the penalty is active (seated faces at g = 0 are active)
@@ -73,6 +74,7 @@ class KneeForms:
 
     R: object  #: weak residual of the insert (N), UFL
     K: object  #: its Jacobian dR/du, UFL
+    K_contact: object  #: the contact part of K (facet integrals; K less ``split_tangent.cell_stiffness``), UFL
     B: list  #: dR/dp_j per border unknown, UFL vector forms
     G: list  #: femur functionals G_i, UFL scalar forms
     C: list  #: dG_i/du, UFL vector forms
@@ -179,8 +181,8 @@ def build_forms(model, ft) -> KneeForms:
     tray_fz_form = fem.form(tray_fz)
     dx = model.qm.dx
     R = ufl.inner(model.qm.sigma_q, strain_mandel(v)) * dx + F_c
-    K = ufl.inner(ufl.dot(tangent_matrix(model.qm.C_q), strain_mandel(du)), strain_mandel(v)) * dx \
-        + ufl.derivative(F_c, u, du)
+    K_contact = ufl.derivative(F_c, u, du)
+    K = cell_stiffness(model.qm.C_q, v, du, dx) + K_contact
     C = [ufl.derivative(Gi, u, v) for Gi in G]
-    return KneeForms(R=R, K=K, B=B, G=G, C=C, D=D, fz_forms=fz_forms, tray_fz=tray_fz_form, tray_by_tag=tray_by_tag,
+    return KneeForms(R=R, K=K, K_contact=K_contact, B=B, G=G, C=C, D=D, fz_forms=fz_forms, tray_fz=tray_fz_form, tray_by_tag=tray_by_tag,
                      tray_loads=loads)

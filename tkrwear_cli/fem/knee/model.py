@@ -24,6 +24,7 @@ from tkrwear_cli.fem.knee.ml_search import ML_TOL, FreeMLSearch
 from tkrwear_cli.fem.knee.predictors import Predictors
 from tkrwear_cli.fem.knee.rigid_guide import RigidGuide
 from tkrwear_cli.fem.quadrature_material import QuadratureMaterial
+from tkrwear_cli.fem.split_tangent import SplitTangent
 from tkrwear_cli.fem.surface import SurfaceSampler
 from tkrwear_cli.contact.rigid_parts import femoral_component, tray
 from tkrwear_cli.geometry.tags import SurfaceTag
@@ -133,14 +134,17 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         ix = self.idx
         w = {0: 1.0, 1: 1.0 / 20.0, 2: 1.0, 3: 1.0, 4: 1.0 / 20.0}
         cap = {0: 0.25, 1: 0.25, 2: 0.25, 3: 0.25, 4: 0.01}  # mm; psi in rad (0.01 rad = 0.57 deg)
-        self.solver = BorderedNewton(self.u, forms.R, forms.K, [self.c_par[k] for k in ix], [forms.B[k] for k in ix],
+        split = cfg.solver.tangent_assembly == "split"
+        tangent = SplitTangent(self.qm, self.V, forms.K_contact) if split else None
+        self.solver = BorderedNewton(self.u, forms.R, None if split else forms.K, [self.c_par[k] for k in ix], [forms.B[k] for k in ix],
                                      [forms.G[i] for i in ix], [forms.C[i] for i in ix],
                                      [[forms.D[i][k] for k in ix] for i in ix], prefix,
                                      before_assembly=self.qm.update, weights=[w[k] for k in ix],
                                      max_param_step=[cap[k] for k in ix] if self.force_control else 0.25,
                                      max_backtracks=4, free_steps=4,
                                      scalar_terms=self.restraint_terms if self.force_control else None,
-                                     linear=cfg.solver.linear, blr_tolerance=cfg.solver.mumps_blr_tolerance)
+                                     linear=cfg.solver.linear, blr_tolerance=cfg.solver.mumps_blr_tolerance,
+                                     tangent=tangent)
         self._g3 = fem.form(forms.G[2])
         # -- output samplers
         self.s_art = SurfaceSampler.create(self.V1, ft, [SurfaceTag.ARTICULAR_MEDIAL, SurfaceTag.ARTICULAR_LATERAL])
