@@ -16,8 +16,9 @@ benchmarks/out/knee_gait_speed.{csv,md}; nothing is asserted. The ISO 14243-3 wa
 14 % of the cycle is an approximation (docs/loading.md), and the AMK dimensions are assumptions
 (docs/geometry.md).
 
-Usage: ``python knee_gait_speed.py [--ranks 1,2] [--configs lu,frozen_lu_gmres] [low medium h2.5 ...]``
-(``hX``: ``mesh.size_contact_mm = X``, e.g. h2.5 the tests' coarse mesh);
+Usage: ``python knee_gait_speed.py [--ranks 1,2] [--configs lu,frozen_lu_gmres] [--name TABLE] [low medium h2.5 ...]``
+(``hX``: ``mesh.size_contact_mm = X``, e.g. h2.5 the tests' coarse mesh; ``--name``: write
+benchmarks/out/TABLE.{csv,md} instead of knee_gait_speed);
 ``--worker LEVEL CONFIG OUT.json`` is the MPI-parallel part that the main process starts.
 """
 
@@ -102,7 +103,7 @@ def _rows(level: str, config: str, r: dict) -> list[dict]:
     return rows
 
 
-def main(levels, ranks_list, configs):
+def main(levels, ranks_list, configs, name="knee_gait_speed"):
     rows = []
     env = dict(os.environ, PATH=f"{BIN}:{os.environ.get('PATH', '')}", OMP_NUM_THREADS="1")
     for level in levels:
@@ -143,7 +144,7 @@ def main(levels, ranks_list, configs):
                 "symbolic_analyses_run / numeric_factorisations_run: PETSc MatLUFactorSym / MatLUFactorNum events "
                 "over the whole run (seating + cycles)",
                 "issue 13 goals (2 ranks, medium): first cycle <= 150 s, later cycles <= 50 s"]
-    write_tables("knee_gait_speed", "Knee gait speed", rows, comments)
+    write_tables(name, "Knee gait speed", rows, comments)
 
 
 if __name__ == "__main__":
@@ -153,4 +154,5 @@ if __name__ == "__main__":
     else:
         ranks = [int(x) for x in option(args, "--ranks", "1,2").split(",")]
         configs = option(args, "--configs", ",".join(CONFIGS)).split(",")
-        main(args or ["medium", "low"], ranks, configs)
+        name = option(args, "--name", "knee_gait_speed")
+        main(args or ["medium", "low"], ranks, configs, name)
