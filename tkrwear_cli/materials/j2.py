@@ -193,8 +193,13 @@ class J2Plasticity:
         theta_bar[plastic] = 1.0 / (1.0 + H[plastic] / (3.0 * G)) - (1.0 - theta[plastic])
 
         sigma = theta[:, None] * s_tr + (K * trace(eps))[:, None] * np.array([1, 1, 1, 0, 0, 0.0])
-        tangent = (3.0 * K * P_VOL)[None] + (2.0 * G * theta)[:, None, None] * P_DEV[None] \
-            - (2.0 * G * theta_bar)[:, None, None] * np.einsum("ni,nj->nij", n_dir, n_dir)
+        # elastic points: theta 1, theta_bar 0, the elastic stiffness bitwise as the general expression gives it
+        tangent = np.empty((n_pts, 6, 6))
+        tangent[:] = 3.0 * K * P_VOL + (2.0 * G * 1.0) * P_DEV - (2.0 * G * 0.0) * np.zeros((6, 6))
+        if np.any(plastic):
+            npl = n_dir[plastic]
+            tangent[plastic] = (3.0 * K * P_VOL)[None] + (2.0 * G * theta[plastic])[:, None, None] * P_DEV[None] \
+                - (2.0 * G * theta_bar[plastic])[:, None, None] * np.einsum("ni,nj->nij", npl, npl)
 
         state_new = np.empty_like(state_old)
         state_new[:, :6] = eps_p_old + (SQRT3_2 * dp)[:, None] * n_dir
