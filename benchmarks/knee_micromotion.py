@@ -253,25 +253,17 @@ def case_key(row: dict) -> tuple:
 
 def read_rows(law: str) -> list[dict]:
     """The model rows of the law's CSV (``[]`` if there is none), typed as :func:`run_case` returns them, with
-    their series from ``<name>_series.json`` where it has them.
-
-    A CSV written before the ``size_contact_mm`` column existed takes its size from the
-    ``# mesh size_contact_mm = ...`` comment (one size per file then).
-    """
+    their series from ``<name>_series.json`` where it has them. Every row needs its ``size_contact_mm``."""
     path = OUT / f"{table_name(law)}.csv"
     if not path.is_file():
         return []
     lines = path.read_text().splitlines()
-    size = next((float(ln.split("=")[1].split("(")[0]) for ln in lines
-                 if ln.startswith("#") and "size_contact_mm =" in ln), None)
     rows = []
     for r in csv.DictReader(ln for ln in lines if not ln.startswith("#")):
         if r["source"] != "tkrwear":
             continue
-        r.setdefault("friction_law", law)
-        if not r.get("size_contact_mm"):  # the column where run_case puts it: after design
-            r = dict(sum(([(k, v), ("size_contact_mm", size)] if k == "design" else [(k, v)]
-                          for k, v in r.items()), []))
+        if not r.get("size_contact_mm"):
+            raise SystemExit(f"{path}: field size_contact_mm: expected the row's mesh size (mm), got none")
         rows.append({k: typed_value(k, v, TEXT, INTEGER) for k, v in r.items()})
     series_path = path.with_name(f"{table_name(law)}_series.json")
     series = json.loads(series_path.read_text()) if series_path.is_file() else {}
