@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from tkrwear_cli.fem.bordered import BorderedResult, decreasing_root_step
 from tkrwear_cli.fem.knee.kinematics import Kinematics
 
@@ -16,6 +18,11 @@ ML_MAX_RETREATS = 3  #: failed ML search evaluations (each retreats halfway) bef
 #: in 8 (docs/knee_gait.md, session 7)
 ML_STALL_R = 3e-3
 ML_FINISH_MAX_IT = 8  #: iterations of the joint Newton on (u, depths, t_x) that finishes the ML search
+#: further ML_FINISH_MAX_IT of the joint Newton when it reached its cap converging: within the evaluations' loose
+#: tolerances (ML_SEARCH_TOL x F) and with |R| below where that stretch began. Medium mesh, cycle 1: frames 18 and 25
+#: stopped at |R| 0.52 and 0.09 N (tolerance 1.6 / 1.7e-3 N, the other equations met); the fallback to the nested
+#: search then took 33 and 11 more iterations where 2 finished (docs/knee_gait.md, session 8)
+ML_FINISH_EXTENSIONS = 2
 #: largest ML move (mm) of one evaluation while the root is not bracketed. At the 167.6 N swing frames
 #: the held evaluations' tangent dG3/dt_x (-30 ... -40 N/mm) is 3-5x softer than the secant slopes
 #: (-90 ... -200 N/mm), so the first step overshot the root by up to 0.3 mm; J2 first cycle at
@@ -26,7 +33,9 @@ ML_MAX_STEP_MM = 0.1
 
 def _stalled_near_root(br: BorderedResult, F: float) -> bool:
     """Whether a held evaluation that did not converge ended with finite residuals, |G3| <= ML_NEAR x F and
-    |R| <= ML_STALL_R x F: close enough for the joint Newton (``FreeMLSearch._solve_free_ml``)."""
+    |R| <= ML_STALL_R x F: close enough for the joint Newton (``FreeMLSearch._solve_free_ml``). (Also at
+    |G3| <= ML_SEARCH_TOL x F up to |R| 1e-2 F, tried in session 8: medium mesh, cycle 1, frame 9 stalled at
+    |R| 3.7e-3 F with G3 -0.12 N; the joint Newton from there stalled too, at |R| 7.1 N: 59 against 51 iterations.)"""
     g3, rn = float(br.g_residuals[2]), float(br.residual_norm)
     return br.reason == "max iterations" and abs(g3) <= ML_NEAR * F and rn <= ML_STALL_R * F
 
@@ -50,9 +59,10 @@ class FreeMLSearch:
         ``tols["max_it"]`` bounds the Newton iterations of all evaluations together. The search's
         evaluations are solved to ``ML_SEARCH_TOL`` x F until |G3| <= ML_NEAR x F;
         from there one Newton on all unknowns (t_x free) finishes to the full tolerances, or, if
-        it fails within ``ML_FINISH_MAX_IT`` iterations, the search goes on with evaluations to
-        the full tolerances. An evaluation that fails retreats halfway to the last equilibrium
-        found; one that stalls (``max iterations``) with |G3| <= ML_NEAR x F and |R| <= ML_STALL_R x F goes to
+        it fails within ``ML_FINISH_MAX_IT`` iterations (extended by as many, up to
+        ``ML_FINISH_EXTENSIONS`` times, while it is within the loose tolerances and its |R| falls), the
+        search goes on with evaluations to the full tolerances. An evaluation that fails retreats halfway to the last equilibrium
+        found; one that stalls (``max iterations``) near the root (``_stalled_near_root``) goes to
         the joint Newton first (once per (sub)step; if that fails, it retreats). A start from the cycle
         predictor (a preconditioned cycle) whose ML force is already
         within ML_NEAR x F goes to the joint Newton directly. (Solving t_x in the same Newton as u
@@ -83,11 +93,25 @@ class FreeMLSearch:
         def done(r):
             return BorderedResult(True, total, r.residual_norm, r.g_residuals, "converged")
 
+        free = [i for i in range(sol.m) if i not in keep]
+
+        def finish():  # the joint Newton; on at its cap while converging (ML_FINISH_EXTENSIONS)
+            fin = newton(tols, ML_FINISH_MAX_IT, held=keep)
+            start_rn = np.inf
+            for _ in range(ML_FINISH_EXTENSIONS):
+                rn, g = float(fin.residual_norm), np.abs(np.asarray(fin.g_residuals, float)[free])
+                if fin.converged or fin.reason != "max iterations" or not (
+                        rn <= ML_SEARCH_TOL * F and np.all(g <= ML_SEARCH_TOL * F) and rn < start_rn):
+                    break
+                start_rn = rn
+                fin = newton(tols, ML_FINISH_MAX_IT, held=keep)
+            return fin
+
         good = (self.u.x.array.copy(), [float(c.value) for c in self.c_par], float(self.par[2]))
         g0 = self.start_residuals[1] if self.start_residuals is not None else sol.residuals(tgt)[1]
         if self.last_predictor == "cycle" and abs(g0[2]) <= ML_NEAR * F:
             # a preconditioned cycle's start is close already: the joint Newton alone
-            fin = newton(tols, ML_FINISH_MAX_IT, held=keep)
+            fin = finish()
             if fin.converged:
                 return done(fin)
             restore(good)
@@ -100,7 +124,7 @@ class FreeMLSearch:
                 # held femur pressed on the dish flank), the joint Newton on all unknowns finishes from there;
                 # if it fails, the evaluation retreats as below
                 stall_tried = True
-                fin = newton(tols, ML_FINISH_MAX_IT, held=keep)
+                fin = finish()
                 if fin.converged:
                     return done(fin)
             if not br.converged:
@@ -120,7 +144,7 @@ class FreeMLSearch:
             if not near and abs(f) <= ML_NEAR * F:
                 near = True
                 # close to the root the ML response is smooth: one Newton on all unknowns finishes
-                fin = newton(tols, ML_FINISH_MAX_IT, held=keep)
+                fin = finish()
                 if fin.converged:
                     return done(fin)
                 restore(good)
