@@ -79,8 +79,8 @@ class SplitTangent:
         self.qm.C_q.x.array[:] = keep
 
     def create_matrix(self) -> PETSc.Mat:
-        """A matrix with the sparsity of the Jacobian (the cell form's: facet couplings lie within cells), assembled
-        (a copy of the values of K_ref needs the compressed structure: into a matrix only preallocated they are lost)."""
+        """A matrix with the sparsity of the Jacobian (the cell form's: facet couplings lie within cells), assembled:
+        K_ref's values copied into a matrix that is only preallocated would be lost at its assembly."""
         return self.A_ref.duplicate(copy=False)
 
     def _changed(self) -> np.ndarray:

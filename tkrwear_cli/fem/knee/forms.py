@@ -184,5 +184,5 @@ def build_forms(model, ft) -> KneeForms:
     K_contact = ufl.derivative(F_c, u, du)
     K = cell_stiffness(model.qm.C_q, v, du, dx) + K_contact
     C = [ufl.derivative(Gi, u, v) for Gi in G]
-    return KneeForms(R=R, K=K, K_contact=K_contact, B=B, G=G, C=C, D=D, fz_forms=fz_forms, tray_fz=tray_fz_form, tray_by_tag=tray_by_tag,
-                     tray_loads=loads)
+    return KneeForms(R=R, K=K, K_contact=K_contact, B=B, G=G, C=C, D=D, fz_forms=fz_forms, tray_fz=tray_fz_form,
+                     tray_by_tag=tray_by_tag, tray_loads=loads)

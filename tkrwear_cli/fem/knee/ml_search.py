@@ -61,9 +61,9 @@ class FreeMLSearch:
         from there one Newton on all unknowns (t_x free) finishes to the full tolerances, or, if
         it fails within ``ML_FINISH_MAX_IT`` iterations (extended by as many, up to
         ``ML_FINISH_EXTENSIONS`` times, while it is within the loose tolerances and its |R| falls), the
-        search goes on with evaluations to the full tolerances. An evaluation that fails retreats halfway to the last equilibrium
-        found; one that stalls (``max iterations``) near the root (``_stalled_near_root``) goes to
-        the joint Newton first (once per (sub)step; if that fails, it retreats). A start from the cycle
+        search goes on with evaluations to the full tolerances. An evaluation that fails retreats halfway
+        to the last equilibrium found; one that stalls (``max iterations``) near the root
+        (``_stalled_near_root``) goes to the joint Newton first (once per (sub)step; if that fails, it retreats). A start from the cycle
         predictor (a preconditioned cycle) whose ML force is already
         within ML_NEAR x F goes to the joint Newton directly. (Solving t_x in the same Newton as u
         oscillated at the 168-372 N swing frames: docs/knee_gait.md.)

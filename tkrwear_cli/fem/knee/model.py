@@ -136,7 +136,8 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         cap = {0: 0.25, 1: 0.25, 2: 0.25, 3: 0.25, 4: 0.01}  # mm; psi in rad (0.01 rad = 0.57 deg)
         split = cfg.solver.tangent_assembly == "split"
         tangent = SplitTangent(self.qm, self.V, forms.K_contact) if split else None
-        self.solver = BorderedNewton(self.u, forms.R, None if split else forms.K, [self.c_par[k] for k in ix], [forms.B[k] for k in ix],
+        self.solver = BorderedNewton(self.u, forms.R, None if split else forms.K, [self.c_par[k] for k in ix],
+                                     [forms.B[k] for k in ix],
                                      [forms.G[i] for i in ix], [forms.C[i] for i in ix],
                                      [[forms.D[i][k] for k in ix] for i in ix], prefix,
                                      before_assembly=self.qm.update, weights=[w[k] for k in ix],
