@@ -13,7 +13,7 @@ import pytest
 import dolfinx_solver  # noqa: F401  (before dolfinx)
 from tkrwear_cli.fem.bordered import BorderedResult
 from tkrwear_cli.fem.knee import ml_search
-from tkrwear_cli.fem.knee.ml_search import ML_NEAR, ML_STALL_R, FreeMLSearch
+from tkrwear_cli.fem.knee.ml_search import ML_FINISH_EXTENSIONS, ML_NEAR, ML_SEARCH_TOL, ML_STALL_R, FreeMLSearch
 from tkrwear_cli.fem.knee.predictors import Predictors
 
 F = 1000.0  #: N, the stub frame's load (F* = F)
@@ -81,6 +81,33 @@ def test_a_failed_joint_newton_retreats_instead_of_repeating_the_evaluation():
     calls = m.solver.calls
     assert [c[0] for c in calls] == [(2,), (), (2,), ()]
     assert calls[2][1] == pytest.approx(0.5 * (x0 + committed))  # the retreat's ML position, not x0 again
+
+
+STALL = _r(False, 15, 0.5 * ML_STALL_R * F, -0.5 * ML_NEAR * F)  #: a held evaluation stalled near the root
+CLOSE = 0.5 * ML_SEARCH_TOL * F  #: |R| of a joint Newton at its cap within the loose tolerances
+
+
+def test_a_joint_newton_at_its_cap_but_converging_goes_on_instead_of_retreating():
+    """Medium mesh, cycle 1, frame 18: the joint Newton stopped at |R| 0.52 N (tolerance 1.6e-3 N); 2 more finished."""
+    m = _SearchStub([STALL, _r(False, 8, CLOSE, 1e-4), _r(True, 2, 1e-5, 1e-7)])
+    res = m._solve_free_ml(None, TOLS, F)
+    assert res.converged and res.iterations == 25
+    assert [c[0] for c in m.solver.calls] == [(2,), (), ()]
+
+
+@pytest.mark.parametrize("ends", [[CLOSE, 1.2 * CLOSE],  # |R| did not fall: no second extension
+                                  [CLOSE, 0.5 * CLOSE, 0.25 * CLOSE],  # at most ML_FINISH_EXTENSIONS
+                                  [3 * CLOSE]])  # outside the loose tolerances: no extension
+def test_the_joint_newtons_extensions_stop_when_it_no_longer_converges(ends):
+    x0, committed = 0.2, 0.1
+    joint = [_r(False, 8, rn, 1e-4) for rn in ends]
+    m = _SearchStub([STALL, *joint, _r(True, 6, 0.5, 0.2 * ML_NEAR * F), _r(True, 2, 1e-5, 1e-7)],
+                    x0=x0, committed=committed)
+    res = m._solve_free_ml(None, TOLS, F)
+    assert res.converged and len(joint) <= 1 + ML_FINISH_EXTENSIONS
+    calls = m.solver.calls
+    assert [c[0] for c in calls] == [(2,), *[()] * len(joint), (2,), ()]
+    assert calls[1 + len(joint)][1] == pytest.approx(0.5 * (x0 + committed))  # then the retreat
 
 
 @pytest.mark.parametrize("rn, g3", [(3 * ML_STALL_R * F, -0.5 * ML_NEAR * F),  # field residual too large
