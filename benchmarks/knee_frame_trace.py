@@ -4,11 +4,13 @@ Runs the deformable knee gait of a meshed run directory (its config; the seating
 ``gait.n_frames`` cycle) for the first ``UPTO`` frames of cycle 1 and prints, for each frame of ``FRAMES``,
 the predictor taken and every ``BorderedNewton.solve`` call: the unknowns held (2 = the femur's ML),
 its iteration cap and field tolerance, the iterations it took, how it ended, |R| (N), G - g (N, N mm, N)
-and the border unknowns after it (depths and ML in mm). Then the iterations of every frame. A diagnostic
-for issue 13's outlier frames (docs/knee_gait.md, session 8); nothing is written or asserted.
+and the border unknowns after it (depths and ML in mm). With ``--iterations`` also every residual
+evaluation inside those solves (|R|, G - g, the border unknowns) and every step taken (the step length
+added, |du| and dp). Then the iterations of every frame. A diagnostic for issue 13's outlier frames
+(docs/knee_gait.md, session 8); nothing is written or asserted.
 
-Usage: ``python knee_frame_trace.py RUN UPTO FRAMES`` (``FRAMES`` like ``9,18,25``), serial or under
-``mpirun -n N`` (rank 0 prints).
+Usage: ``python knee_frame_trace.py RUN UPTO FRAMES [--iterations]`` (``FRAMES`` like ``9,18,25``), serial or
+under ``mpirun -n N`` (rank 0 prints).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import time
 from pathlib import Path
 
 
-def main(run: Path, upto: int, watch: set[int]) -> None:
+def main(run: Path, upto: int, watch: set[int], iterations: bool = False) -> None:
     import dolfinx_solver  # noqa: F401
     from mpi4py import MPI
 
@@ -33,9 +35,28 @@ def main(run: Path, upto: int, watch: set[int]) -> None:
     frame = [0]
     solve, advance, predict, frames = (bordered.BorderedNewton.solve, knee_model.KneeGaitModel.advance,
                                        knee_model.KneeGaitModel.predict, driver.gait_frames)
+    residuals, apply_step = bordered.BorderedNewton.residuals, bordered.BorderedNewton._apply
+    inside = [False]  # in a solve of a watched frame
+
+    def traced_residuals(self, targets):
+        rn, g = residuals(self, targets)
+        if inside[0]:
+            p = ", ".join(f"{float(c.value):.6f}" for c in self.params)
+            say(f"      |R| {rn:.4g}, G-g [{', '.join(f'{x:.3g}' for x in g)}], p [{p}]", flush=True)
+        return rn, g
+
+    def traced_apply(self, alpha, dp):
+        if inside[0]:
+            steps = ", ".join(f"{x:.3g}" for x in dp)
+            say(f"      step +{alpha:.4g}: |du| {self.du.norm():.3g}, dp [{steps}]", flush=True)
+        return apply_step(self, alpha, dp)
 
     def traced_solve(self, targets, tol_r, tol_g, max_it=40, **kw):
-        r = solve(self, targets, tol_r, tol_g, max_it=max_it, **kw)
+        inside[0] = iterations and frame[0] in watch
+        try:
+            r = solve(self, targets, tol_r, tol_g, max_it=max_it, **kw)
+        finally:
+            inside[0] = False
         if frame[0] in watch:
             g = ", ".join(f"{x:.3g}" for x in r.g_residuals)
             p = ", ".join(f"{float(c.value):.5f}" for c in self.params)
@@ -59,6 +80,8 @@ def main(run: Path, upto: int, watch: set[int]) -> None:
         return name
 
     bordered.BorderedNewton.solve = traced_solve
+    bordered.BorderedNewton.residuals = traced_residuals
+    bordered.BorderedNewton._apply = traced_apply
     knee_model.KneeGaitModel.advance = traced_advance
     knee_model.KneeGaitModel.predict = traced_predict
     driver.gait_frames = lambda c, n: frames(c, n)[:upto]  # the seating stays that of the whole cycle
@@ -69,6 +92,7 @@ def main(run: Path, upto: int, watch: set[int]) -> None:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 4:
-        raise SystemExit("usage: python knee_frame_trace.py RUN UPTO FRAMES (e.g. runs/x 25 9,18,25)")
-    main(Path(sys.argv[1]), int(sys.argv[2]), {int(x) for x in sys.argv[3].split(",")})
+    args = [a for a in sys.argv[1:] if a != "--iterations"]
+    if len(args) != 3:
+        raise SystemExit("usage: python knee_frame_trace.py RUN UPTO FRAMES [--iterations] (e.g. runs/x 25 9,18,25)")
+    main(Path(args[0]), int(args[1]), {int(x) for x in args[2].split(",")}, "--iterations" in sys.argv)
