@@ -33,7 +33,7 @@ def setup():
     return qm, full, split
 
 
-def _difference(qm, full, split):
+def _difference(full, split):
     A1 = fpetsc.create_matrix(full)
     fpetsc.assemble_matrix(A1, full)
     A1.assemble()
@@ -51,18 +51,18 @@ def test_elastic_plastic_cells_and_the_whole_form(setup):
     C = qm.C_q.x.array.reshape(-1, 36)
     ref = reference_tangent(qm.material, qm.dt_s)
     C[:] = ref
-    assert _difference(qm, full, split) <= 1e-14 and split.last_changed_cells == 0
+    assert _difference(full, split) <= 1e-14 and split.last_changed_cells == 0
     rng = np.random.default_rng(MPI.COMM_WORLD.rank)
     some = rng.choice(len(C), len(C) // 10, replace=False)
     C[some] = ref * (1.0 - 0.3 * rng.random((len(some), 1)))  # a plastic zone: softer tangents
-    assert _difference(qm, full, split) <= 1e-14
+    assert _difference(full, split) <= 1e-14
     n_owned = qm.msh.topology.index_map(3).size_local
     assert split.last_changed_cells == MPI.COMM_WORLD.allreduce(int(np.sum(some < n_owned)), MPI.SUM) > 0
     C[:] = 0.7 * ref  # one tangent everywhere (a viscoelastic step): it becomes the reference
-    assert _difference(qm, full, split) <= 1e-14 and split.last_changed_cells == 0
+    assert _difference(full, split) <= 1e-14 and split.last_changed_cells == 0
     assert np.array_equal(split.c_ref.value, 0.7 * ref)
     C[:] = ref * (1.0 - 0.3 * rng.random((len(C), 1)))  # different tangents everywhere: the whole form
-    assert _difference(qm, full, split) <= 1e-14 and split.last_changed_cells == -1
+    assert _difference(full, split) <= 1e-14 and split.last_changed_cells == -1
 
 
 def test_j2_elastic_points_have_the_reference_tangent_bitwise(setup):

@@ -8,7 +8,7 @@ One Newton step solves
     [ K  B ] [du]     [R]        K = dR/du,  B_j = dR/dp_j   (vectors)
     [ C  D ] [dp] = - [G - g]    C_i = dG_i/du (vectors), D_ij = dG_i/dp_j (scalars)
 
-by block elimination: one LU factorisation of K (MUMPS), ``1 + m`` back-solves
+by block elimination: one LU factorisation of K (MUMPS), ``1 + m`` back-solves (together, one MatMatSolve)
 ``K z0 = -R``, ``K z_j = -B_j``, the m x m Schur system
 ``(D + C Z) dp = -(G - g) - C z0`` and ``du = z0 + Z dp``. All border terms are exact
 (``ufl.diff`` with respect to the variables, ``ufl.derivative`` with respect to ``u``).

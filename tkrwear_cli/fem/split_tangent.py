@@ -61,6 +61,7 @@ class SplitTangent:
         self.comm = self.msh.comm
         self.v, self.du = ufl.TestFunction(V), ufl.TrialFunction(V)
         self.n_local = self.msh.topology.index_map(self.msh.topology.dim).size_local
+        self.n_global = self.msh.topology.index_map(self.msh.topology.dim).size_global
         self.full = fem.form(cell_stiffness(qm.C_q, self.v, self.du, qm.dx))
         self.other = None if other is None else fem.form(other)
         self.c_ref = fem.Constant(self.msh, reference_tangent(qm.material, qm.dt_s))
@@ -98,8 +99,7 @@ class SplitTangent:
         """A = the Jacobian at the current C_q (collective)."""
         cells = self._changed()
         n = self.comm.allreduce(cells.size, MPI.SUM)
-        n_all = self.comm.allreduce(self.n_local, MPI.SUM)
-        if n > FULL_FRACTION * n_all:
+        if n > FULL_FRACTION * self.n_global:
             single = self._single_tangent()
             if single is None:
                 A.zeroEntries()
@@ -109,7 +109,7 @@ class SplitTangent:
                 return
             self.c_ref.value[:] = single
             self._assemble_reference()
-            cells, n = self._changed(), 0
+            n = 0  # every cell has the new reference tangent
         self.A_ref.copy(A, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
         if n:
             dxs = ufl.Measure("dx", domain=self.msh, subdomain_data=[(1, cells)], metadata=self.qm.dx.metadata())

@@ -193,9 +193,9 @@ class J2Plasticity:
         theta_bar[plastic] = 1.0 / (1.0 + H[plastic] / (3.0 * G)) - (1.0 - theta[plastic])
 
         sigma = theta[:, None] * s_tr + (K * trace(eps))[:, None] * np.array([1, 1, 1, 0, 0, 0.0])
-        # elastic points: theta 1, theta_bar 0, the elastic stiffness bitwise as the general expression gives it
+        # elastic points (theta 1, theta_bar 0): the general expression below reduces bitwise to this
         tangent = np.empty((n_pts, 6, 6))
-        tangent[:] = 3.0 * K * P_VOL + (2.0 * G * 1.0) * P_DEV - (2.0 * G * 0.0) * np.zeros((6, 6))
+        tangent[:] = 3.0 * K * P_VOL + 2.0 * G * P_DEV
         if np.any(plastic):
             npl = n_dir[plastic]
             tangent[plastic] = (3.0 * K * P_VOL)[None] + (2.0 * G * theta[plastic])[:, None, None] * P_DEV[None] \
