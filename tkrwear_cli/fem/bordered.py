@@ -345,14 +345,12 @@ class BorderedNewton:
         return True
 
     def _linear_solve(self, rhs, x) -> bool:
-        """x = K^-1 rhs with the configured linear solver; False when it failed."""
+        """x = K^-1 rhs by frozen-LU GMRES; False on failure (lu: ``_solve_all`` solves the right-hand sides at once)."""
         if self._stale:
             self._factorise()
         for attempt in range(2):
             self.ksp.solve(rhs, x)
             self.counts["linear_solves"] += 1
-            if self.linear == "lu":
-                return self.ksp.getConvergedReason() >= 0
             n = self.ksp.getIterationNumber()
             self.counts["krylov_iterations"] += n
             if self.ksp.getConvergedReason() > 0:
