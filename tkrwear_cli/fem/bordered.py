@@ -345,7 +345,7 @@ class BorderedNewton:
         return True
 
     def _linear_solve(self, rhs, x) -> bool:
-        """x = K^-1 rhs by frozen-LU GMRES; False on failure (lu: ``_solve_all`` solves the right-hand sides at once)."""
+        """x = K^-1 rhs by frozen-LU GMRES; False on failure (lu: ``_solve_all`` solves all at once)."""
         if self._stale:
             self._factorise()
         for attempt in range(2):
