@@ -40,7 +40,12 @@ CONFIGS = {
     "frozen_lu_gmres": ['solver.linear="frozen_lu_gmres"'],
     "lu_blr_1e-8": ["solver.mumps_blr_tolerance=1e-8"],
     "lu_full_tangent": ['solver.tangent_assembly="full"'],
+    # not solver settings: the friction law's regularisation slip (default 1e-4 mm), to show what it costs
+    "slip_reg_1e-3": ["contact.slip_regularisation_mm=1e-3"],
+    "slip_reg_1e-2": ["contact.slip_regularisation_mm=1e-2"],
 }
+#: the configurations of a run without ``--configs`` (the slip_reg_* rows only on request)
+DEFAULT_CONFIGS = ("lu", "frozen_lu_gmres", "lu_blr_1e-8", "lu_full_tangent")
 
 
 def worker(level: str, config: str, out: str) -> None:
@@ -138,7 +143,7 @@ def main(levels, ranks_list, configs, name="knee_gait_speed"):
                 "solver.tangent_assembly 'split'); frozen_lu_gmres = solver.linear "
                 "'frozen_lu_gmres'; lu_blr_1e-8 = solver.mumps_blr_tolerance = 1e-8; lu_full_tangent = "
                 "solver.tangent_assembly 'full' (the whole Jacobian form every iteration: the code before the split "
-                "tangent)",
+                "tangent); slip_reg_X (on request) = contact.slip_regularisation_mm = X (a model change, default 1e-4 mm)",
                 "shares: wall time of the cycle in MUMPS factorisation + solves (of it: the numeric factorisation), "
                 "matrix assembly, residual (J2 update + vector assembly); the rest is predictors, sampling and output",
                 "symbolic_analyses_run / numeric_factorisations_run: PETSc MatLUFactorSym / MatLUFactorNum events "
@@ -153,6 +158,6 @@ if __name__ == "__main__":
         worker(*args[1:4])
     else:
         ranks = [int(x) for x in option(args, "--ranks", "1,2").split(",")]
-        configs = option(args, "--configs", ",".join(CONFIGS)).split(",")
+        configs = option(args, "--configs", ",".join(DEFAULT_CONFIGS)).split(",")
         name = option(args, "--name", "knee_gait_speed")
         main(args or ["medium", "low"], ranks, configs, name)

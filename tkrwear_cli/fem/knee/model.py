@@ -32,6 +32,14 @@ from tkrwear_cli.loading.cycle import control_of, gait_restraint
 from tkrwear_cli.loading.iso14243 import restraint_force, restraint_stiffness
 from tkrwear_cli.materials.registry import make_material
 
+#: the field residual's bound: |R| <= FIELD_RTOL max(F, 100 N) (N), F the frame's axial force
+FIELD_RTOL = 1e-6
+#: the bounds of the scalar equations in units of max(F, 100 N): axial force (N), moment (N mm), ML force (N),
+#: AP force (N), IE torque (N mm); the ML one is the free-ML search's ``ML_TOL``
+EQUATION_RTOLS = (1e-6, 2e-5, ML_TOL, ML_TOL, 2e-5)
+#: full Newton steps taken before the backtracking applies (``BorderedNewton`` ``free_steps``)
+FREE_STEPS = 4
+
 LOCK_TAGS = (SurfaceTag.LOCK_DOVETAIL_MEDIAL, SurfaceTag.LOCK_DOVETAIL_LATERAL, SurfaceTag.LOCK_PIN,
              SurfaceTag.LOCK_RIM)
 
@@ -142,7 +150,7 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
                                      [[forms.D[i][k] for k in ix] for i in ix], prefix,
                                      before_assembly=self.qm.update, weights=[w[k] for k in ix],
                                      max_param_step=[cap[k] for k in ix] if self.force_control else 0.25,
-                                     max_backtracks=4, free_steps=4,
+                                     max_backtracks=4, free_steps=FREE_STEPS,
                                      scalar_terms=self.restraint_terms if self.force_control else None,
                                      linear=cfg.solver.linear, blr_tolerance=cfg.solver.mumps_blr_tolerance,
                                      tangent=tangent)
@@ -327,8 +335,8 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         return [t[i] for i in self.idx]
 
     def equation_tolerances(self, F_scale: float) -> list:
-        """|G_i - g_i| bounds: 1e-6 F (N), 2e-5 F (N mm), ML_TOL F (N), ML_TOL F (AP, N), 2e-5 F (IE, N mm)."""
-        t = [1e-6 * F_scale, 2e-5 * F_scale, ML_TOL * F_scale, ML_TOL * F_scale, 2e-5 * F_scale]
+        """|G_i - g_i| bounds: ``EQUATION_RTOLS`` x F_scale (1e-6 F N, 2e-5 F N mm, ML_TOL F N, ML_TOL F N, 2e-5 F N mm)."""
+        t = [r * F_scale for r in EQUATION_RTOLS]
         return [t[i] for i in self.idx]
 
     def solve(self, kin: Kinematics, ramp: float | None = None, step_len: float | None = None,
@@ -343,7 +351,7 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
             self.last_predictor = self.predict(kin, step_len)
         s = self.cfg.solver
         F_scale = max(kin.axial_force_n, 100.0)
-        tols = dict(tol_r=1e-6 * F_scale, tol_g=self.equation_tolerances(F_scale),
+        tols = dict(tol_r=FIELD_RTOL * F_scale, tol_g=self.equation_tolerances(F_scale),
                     max_it=s.max_newton_iterations, on_singular=self.recontact_step)
         if not predict:  # the Uzawa re-solves: the joint bordered Newton from the converged state
             return self.solver.solve(self._targets(kin), **tols, on_iterate=on_iterate)
