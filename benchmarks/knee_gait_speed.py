@@ -3,9 +3,9 @@
 The deformable knee gait (docs/knee_gait.md) on the AMK dovetail at ``mesh.level`` low and/or
 medium, two cycles each (the first is the preconditioning cycle from the seated insert; the
 second starts every frame from the previous cycle's increment), 50 frames per cycle, for each
-solver configuration of ``CONFIGS`` (the shipped default first: "before" and "after" rows come
-from the same run and the same machine state), plus the rigid-body fast path through
-``tkrwear simulate``. Per cycle: Newton iterations, factorisations and residual assemblies per
+solver configuration of ``DEFAULT_CONFIGS`` (``--configs``: any of ``CONFIGS``; the shipped default
+first: "before" and "after" rows come from the same run and the same machine state), plus the rigid-body
+fast path through ``tkrwear simulate``. Per cycle: Newton iterations, factorisations and residual assemblies per
 frame (load-independent), s per iteration and per cycle, the phase shares (residual = J2 update
 + vector assembly, tangent = matrix and border assembly, factor_solve = MUMPS factorisation +
 the 1 + m solves, factorisation = its numeric-factorisation part), peak RSS (max over ranks),
@@ -143,7 +143,8 @@ def main(levels, ranks_list, configs, name="knee_gait_speed"):
                 "solver.tangent_assembly 'split'); frozen_lu_gmres = solver.linear "
                 "'frozen_lu_gmres'; lu_blr_1e-8 = solver.mumps_blr_tolerance = 1e-8; lu_full_tangent = "
                 "solver.tangent_assembly 'full' (the whole Jacobian form every iteration: the code before the split "
-                "tangent); slip_reg_X (on request) = contact.slip_regularisation_mm = X (a model change, default 1e-4 mm)",
+                "tangent); slip_reg_X (on request) = contact.slip_regularisation_mm = X (a model change, default "
+                "1e-4 mm)",
                 "shares: wall time of the cycle in MUMPS factorisation + solves (of it: the numeric factorisation), "
                 "matrix assembly, residual (J2 update + vector assembly); the rest is predictors, sampling and output",
                 "symbolic_analyses_run / numeric_factorisations_run: PETSc MatLUFactorSym / MatLUFactorNum events "

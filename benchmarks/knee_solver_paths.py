@@ -3,9 +3,9 @@
 Speed-ups that change the Newton iterates (tolerances, step globalisation) are judged by issue 13 against a 1 %
 bound on the results. This benchmark runs the same gait with such settings and shows how far results move when
 only the Newton path changes, all else equal. J2 insert on the AMK dovetail, polished CoCr, pin 0, ML free, the
-ISO 14243-3 cycle (approximate beyond 14 %, docs/loading.md), 50 frames, the preconditioning cycles from the
-seated insert, serial, h = SIZE_CONTACT_MM. The cases change module constants of ``fem/knee/model.py`` (or the
-``free_growth`` of ``BorderedNewton``) for the run:
+ISO 14243-3 cycle (approximate beyond 14 %, docs/loading.md), 50 frames (unless the case says), the
+preconditioning cycles from the seated insert, serial, h = SIZE_CONTACT_MM. The cases change module constants
+of ``fem/knee/model.py`` (or the ``free_growth`` of ``BorderedNewton``) for the run:
 
 - ``default``: as shipped (``FIELD_RTOL`` 1e-6, ``EQUATION_RTOLS``, ``FREE_STEPS`` 4, free_growth 1e6);
 - ``free_steps_N``: N full Newton steps before the backtracking applies;
@@ -13,13 +13,17 @@ seated insert, serial, h = SIZE_CONTACT_MM. The cases change module constants of
 - ``field_rtol_X``: |R| <= X max(F, 100 N); ``..._eq_xK``: the scalar equations' bounds K times looser too;
 - ``tight`` / ``tight_free_steps_0``: every bound 1000 times tighter, with the default and with 0 free steps.
   If both reach the same state, the differences between the other rows are convergence error; if they stay
-  apart, the frame has more than one equilibrium and the globalisation picks one.
+  apart, the frame has more than one equilibrium and the globalisation picks one;
+- ``frames_100`` / ``frames_100_free_steps_0``: the same pair at 100 frames per cycle (half the load step): if the
+  two branches came from the step size, they would close up here (the other figures then also carry the frames'
+  own change, docs/knee_gait.md "Frames per cycle").
 
-Per case: Newton iterations per frame (first / last cycle), the first frame's converged state (femur ML, medial
-depth, AP micromotion medial / lateral, |R|), the last cycle's AP micromotion, cumulative backside micromotion and
-the wear integrals of ``knee_mesh_convergence.wear_integrals`` (Archard sum and energy_mo periodic volume per
-cycle, articular / backside), each with its change (%) against ``default``. The AMK dimensions are assumptions
-(docs/geometry.md). Writes benchmarks/out/knee_solver_paths.{csv,md}; nothing is asserted.
+Per case: Newton iterations per frame (first / last cycle), the converged state at 2 % of cycle 1 (frame 1 of 50,
+frame 2 of 100: femur ML, medial depth, AP micromotion medial / lateral, |R|), the last cycle's AP micromotion,
+cumulative backside micromotion and the wear integrals of ``knee_mesh_convergence.wear_integrals`` (Archard
+sum and energy_mo periodic volume per cycle, articular / backside), each with its change (%) against
+``default``. The AMK dimensions are assumptions (docs/geometry.md). Writes benchmarks/out/knee_solver_paths.{csv,md};
+nothing is asserted.
 
 Resume: rows already in the CSV with the same case and mesh size are read back.
 
@@ -32,20 +36,23 @@ import sys
 
 from _common import OUT, machine_note, read_typed_csv, write_tables
 
-#: name -> (FIELD_RTOL factor, EQUATION_RTOLS factor, FREE_STEPS, free_growth); the first is the reference
+#: name -> (FIELD_RTOL factor, EQUATION_RTOLS factor, FREE_STEPS, free_growth, frames per cycle); the first is
+#: the reference
 CASES = {
-    "default": (1.0, 1.0, 4, 1e6),
-    "free_steps_0": (1.0, 1.0, 0, 1e6),
-    "free_steps_1": (1.0, 1.0, 1, 1e6),
-    "free_steps_2": (1.0, 1.0, 2, 1e6),
-    "free_growth_1e2": (1.0, 1.0, 4, 1e2),
-    "free_growth_1e4": (1.0, 1.0, 4, 1e4),
-    "field_rtol_1e-4": (100.0, 1.0, 4, 1e6),
-    "field_rtol_1e-3_eq_x10": (1000.0, 10.0, 4, 1e6),
-    "tight": (1e-3, 1e-3, 4, 1e6),
-    "tight_free_steps_0": (1e-3, 1e-3, 0, 1e6),
+    "default": (1.0, 1.0, 4, 1e6, 50),
+    "free_steps_0": (1.0, 1.0, 0, 1e6, 50),
+    "free_steps_1": (1.0, 1.0, 1, 1e6, 50),
+    "free_steps_2": (1.0, 1.0, 2, 1e6, 50),
+    "free_growth_1e2": (1.0, 1.0, 4, 1e2, 50),
+    "free_growth_1e4": (1.0, 1.0, 4, 1e4, 50),
+    "field_rtol_1e-4": (100.0, 1.0, 4, 1e6, 50),
+    "field_rtol_1e-3_eq_x10": (1000.0, 10.0, 4, 1e6, 50),
+    "tight": (1e-3, 1e-3, 4, 1e6, 50),
+    "tight_free_steps_0": (1e-3, 1e-3, 0, 1e6, 50),
+    "frames_100": (1.0, 1.0, 4, 1e6, 100),
+    "frames_100_free_steps_0": (1.0, 1.0, 0, 1e6, 100),
 }
-COMPARED = ("first_frame_ml_um", "first_frame_ap_medial_um", "ap_max_medial_um", "ap_max_lateral_um",
+COMPARED = ("ml_at_2pct_um", "ap_medial_at_2pct_um", "ap_max_medial_um", "ap_max_lateral_um",
             "cumulative_peak_um", "cumulative_mean_um", "archard_articular_nmm", "archard_backside_nmm",
             "energy_mo_articular_mm3", "energy_mo_backside_mm3")
 
@@ -60,7 +67,7 @@ def run_case(name: str, size_mm: float) -> dict:
     from knee_mesh_convergence import wear_integrals
     from knee_micromotion import solve_case
 
-    r_x, g_x, free_steps, free_growth = CASES[name]
+    r_x, g_x, free_steps, free_growth, frames = CASES[name]
     kept = (model.FIELD_RTOL, model.EQUATION_RTOLS, model.FREE_STEPS, BorderedNewton.__init__)
     init = BorderedNewton.__init__
 
@@ -71,20 +78,22 @@ def run_case(name: str, size_mm: float) -> dict:
     model.EQUATION_RTOLS = tuple(t * g_x for t in kept[1])
     BorderedNewton.__init__ = patched
     try:
-        cfg, res, wall_s, cpu_s = solve_case("j2", "cocr_polished", 0.0, 0.0, "free", size_mm=size_mm)
+        cfg, res, wall_s, cpu_s = solve_case("j2", "cocr_polished", 0.0, 0.0, "free", size_mm=size_mm,
+                                             gait={"n_frames": frames})
     finally:
         model.FIELD_RTOL, model.EQUATION_RTOLS, model.FREE_STEPS, BorderedNewton.__init__ = kept
-    c, first = res.cycles[-1], res.records[0]
+    c = res.cycles[-1]
+    first = next(r for r in res.records if r.cycle == 1 and abs(r.percent - 2.0) < 1e-9)
     cyc1 = [r for r in res.records if r.cycle == 1]
     last = [r for r in res.records if r.cycle == c.cycle]
-    row = {"dofs": res.dofs, "cycles": c.cycle,
+    row = {"frames": frames, "dofs": res.dofs, "cycles": c.cycle,
            "newton_per_frame_first": sum(r.newton_iterations for r in cyc1) / len(cyc1),
            "newton_per_frame_last": sum(r.newton_iterations for r in last) / len(last),
-           "cpu_s": cpu_s, "first_frame_ml_um": 1e3 * first.ml_translation_mm,
-           "first_frame_depth_medial_um": 1e3 * first.depth_medial_mm,
-           "first_frame_ap_medial_um": first.ap_micromotion_medial_um,
-           "first_frame_ap_lateral_um": first.ap_micromotion_lateral_um,
-           "first_frame_residual_n": first.residual_norm_n,
+           "cpu_s": cpu_s, "ml_at_2pct_um": 1e3 * first.ml_translation_mm,
+           "depth_medial_at_2pct_um": 1e3 * first.depth_medial_mm,
+           "ap_medial_at_2pct_um": first.ap_micromotion_medial_um,
+           "ap_lateral_at_2pct_um": first.ap_micromotion_lateral_um,
+           "residual_at_2pct_n": first.residual_norm_n,
            "ap_max_medial_um": c.ap_max_medial_um, "ap_max_lateral_um": c.ap_max_lateral_um,
            "cumulative_peak_um": c.peak_cumulative_um, "cumulative_mean_um": c.mean_cumulative_um}
     row.update(wear_integrals(cfg, res.fields))
@@ -92,7 +101,7 @@ def run_case(name: str, size_mm: float) -> dict:
 
 
 NAME = "knee_solver_paths"
-TEXT, INTEGER = ("case",), ("dofs", "cycles")
+TEXT, INTEGER = ("case",), ("frames", "dofs", "cycles")
 
 
 def main(size_mm: float) -> None:
@@ -114,10 +123,12 @@ def main(size_mm: float) -> None:
                 r[f"{k}_change_pct"] = 100.0 * (r[k] / ref[k] - 1.0) if ref else float("nan")
         write_tables(NAME, f"Knee gait: the converged state by Newton settings (h {size_mm} mm)", rows, [
             machine_note(), f"mesh size_contact_mm = {size_mm} (P1, {row['dofs']} DOFs)",
-            "J2, polished CoCr, pin 0, ML free, ISO 14243-3 (approximate beyond 14 %), 50 frames, the preconditioning "
-            "cycles from the seated insert, the regularised friction law; first_frame_* = frame 1 of cycle 1 (from the "
-            "seated insert); the other figures are the last cycle's; *_change_pct against the default row",
-            "cases (module docstring): tolerance factors on FIELD_RTOL / EQUATION_RTOLS, FREE_STEPS, free_growth: "
+            "J2, polished CoCr, pin 0, ML free, ISO 14243-3 (approximate beyond 14 %), 50 frames unless the case says, "
+            "the preconditioning cycles from the seated insert, the regularised friction law; *_at_2pct_* = the state "
+            "at 2 % of cycle 1 (the first frame of 50 from the seated insert); the other figures are the last "
+            "cycle's; *_change_pct against the default row",
+            "cases (module docstring): tolerance factors on FIELD_RTOL / EQUATION_RTOLS, FREE_STEPS, free_growth, "
+            "frames: "
             + "; ".join(f"{k} {v}" for k, v in CASES.items()),
             "archard_* = sum over frames and nodes of p S NA per cycle (N mm); energy_mo_* = the default wear law's "
             "periodic volume per cycle (mm^3); both from knee_mesh_convergence",
