@@ -29,7 +29,7 @@ import sys
 
 import numpy as np
 
-from _common import OUT, machine_note, read_typed_csv, write_tables
+from _common import OUT, add_changes, machine_note, read_typed_csv, without_changes, write_tables
 
 #: (name, frames, spacing); the first is the reference
 CASES = (("u200", 200, "uniform"), ("u100", 100, "uniform"), ("u50", 50, "uniform"), ("u36", 36, "uniform"), ("u24", 24, "uniform"),
@@ -112,16 +112,13 @@ def main(size_mm: float) -> None:
     rows = []
     for name, n, spacing in CASES:
         if name in done:
-            row = {k: v for k, v in done[name].items() if not k.endswith("_change_pct")}
+            row = without_changes(done[name])
             print(name, "read back", flush=True)
         else:
             row = {"case": name, "size_contact_mm": size_mm, **run_case(n, spacing, size_mm)}
             print(name, {k: round(row[k], 4) for k in ("newton_iterations", "wall_s", *COMPARED)}, flush=True)
         rows.append(row)
-        ref = next((r for r in rows if r["case"] == CASES[0][0]), None)
-        for r in rows:
-            for k in COMPARED:
-                r[f"{k}_change_pct"] = 100.0 * (r[k] / ref[k] - 1.0) if ref else float("nan")
+        add_changes(rows, CASES[0][0], COMPARED)
         write_tables(NAME, f"Frames per cycle and their spacing against {CASES[0][1]} uniform frames "
                      f"(h {size_mm} mm)", rows, [
                          machine_note(), f"mesh size_contact_mm = {size_mm} (P1, {row['dofs']} DOFs)",

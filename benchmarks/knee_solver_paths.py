@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import sys
 
-from _common import OUT, machine_note, read_typed_csv, write_tables
+from _common import OUT, add_changes, machine_note, read_typed_csv, without_changes, write_tables
 
 #: name -> (FIELD_RTOL factor, EQUATION_RTOLS factor, FREE_STEPS, free_growth, frames per cycle); the first is
 #: the reference
@@ -69,7 +69,7 @@ def run_case(name: str, size_mm: float) -> dict:
 
     r_x, g_x, free_steps, free_growth, frames = CASES[name]
     kept = (model.FIELD_RTOL, model.EQUATION_RTOLS, model.FREE_STEPS, BorderedNewton.__init__)
-    init = BorderedNewton.__init__
+    init = kept[3]
 
     def patched(self, *a, **kw):
         init(self, *a, **{**kw, "free_growth": free_growth})
@@ -110,17 +110,14 @@ def main(size_mm: float) -> None:
     rows = []
     for name in CASES:
         if name in done:
-            row = {k: v for k, v in done[name].items() if not k.endswith("_change_pct")}
+            row = without_changes(done[name])
             print(name, "read back", flush=True)
         else:
             row = {"case": name, "size_contact_mm": size_mm, **run_case(name, size_mm)}
             print(name, {k: round(row[k], 4) for k in ("newton_per_frame_first", "newton_per_frame_last", *COMPARED)},
                   flush=True)
         rows.append(row)
-        ref = rows[0] if rows[0]["case"] == "default" else None
-        for r in rows:
-            for k in COMPARED:
-                r[f"{k}_change_pct"] = 100.0 * (r[k] / ref[k] - 1.0) if ref else float("nan")
+        add_changes(rows, "default", COMPARED)
         write_tables(NAME, f"Knee gait: the converged state by Newton settings (h {size_mm} mm)", rows, [
             machine_note(), f"mesh size_contact_mm = {size_mm} (P1, {row['dofs']} DOFs)",
             "J2, polished CoCr, pin 0, ML free, ISO 14243-3 (approximate beyond 14 %), 50 frames unless the case says, "
