@@ -335,8 +335,7 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         return [t[i] for i in self.idx]
 
     def equation_tolerances(self, F_scale: float) -> list:
-        """|G_i - g_i| bounds: ``EQUATION_RTOLS`` x F_scale (1e-6 F N, 2e-5 F N mm, ML_TOL F N, ML_TOL F N,
-        2e-5 F N mm)."""
+        """|G_i - g_i| bounds of the solver's equations: ``EQUATION_RTOLS`` x F_scale (N, or N mm for moments)."""
         t = [r * F_scale for r in EQUATION_RTOLS]
         return [t[i] for i in self.idx]
 
