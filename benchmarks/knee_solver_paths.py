@@ -27,14 +27,16 @@ nothing is asserted.
 
 Resume: rows already in the CSV with the same case and mesh size are read back.
 
-Usage: ``python knee_solver_paths.py [SIZE_CONTACT_MM]`` (default 2.5 mm).
+Usage: ``python knee_solver_paths.py [--cases A,B,...] [SIZE_CONTACT_MM]`` (default: every case, 2.5 mm; ``default``
+is always run, as the reference; rows of other cases already in the table stay). Other sizes than 2.5 mm write ``knee_solver_paths_h<SIZE>.{csv,md}`` (the medium
+mesh: 0.889).
 """
 
 from __future__ import annotations
 
 import sys
 
-from _common import OUT, add_changes, machine_note, read_typed_csv, without_changes, write_tables
+from _common import OUT, add_changes, machine_note, option, read_typed_csv, without_changes, write_tables
 
 #: name -> (FIELD_RTOL factor, EQUATION_RTOLS factor, FREE_STEPS, free_growth, frames per cycle); the first is
 #: the reference
@@ -104,11 +106,14 @@ NAME = "knee_solver_paths"
 TEXT, INTEGER = ("case",), ("frames", "dofs", "cycles")
 
 
-def main(size_mm: float) -> None:
-    done = {r["case"]: r for r in read_typed_csv(OUT / f"{NAME}.csv", TEXT, INTEGER)
+def main(size_mm: float, cases=tuple(CASES)) -> None:
+    name_out = NAME if size_mm == 2.5 else f"{NAME}_h{size_mm:g}"
+    done = {r["case"]: r for r in read_typed_csv(OUT / f"{name_out}.csv", TEXT, INTEGER)
             if r["size_contact_mm"] == size_mm}
     rows = []
     for name in CASES:
+        if name not in done and name != "default" and name not in cases:
+            continue
         if name in done:
             row = without_changes(done[name])
             print(name, "read back", flush=True)
@@ -118,7 +123,7 @@ def main(size_mm: float) -> None:
                   flush=True)
         rows.append(row)
         add_changes(rows, "default", COMPARED)
-        write_tables(NAME, f"Knee gait: the converged state by Newton settings (h {size_mm} mm)", rows, [
+        write_tables(name_out, f"Knee gait: the converged state by Newton settings (h {size_mm} mm)", rows, [
             machine_note(), f"mesh size_contact_mm = {size_mm} (P1, {row['dofs']} DOFs)",
             "J2, polished CoCr, pin 0, ML free, ISO 14243-3 (approximate beyond 14 %), 50 frames unless the case says, "
             "the preconditioning cycles from the seated insert, the regularised friction law; *_at_2pct_* = the state "
@@ -133,4 +138,11 @@ def main(size_mm: float) -> None:
 
 
 if __name__ == "__main__":
-    main(float(sys.argv[1]) if len(sys.argv) > 1 else 2.5)
+    argv = sys.argv[1:]
+    chosen = option(argv, "--cases", ",".join(CASES)).split(",")
+    unknown = sorted(set(chosen) - set(CASES))
+    if unknown:
+        print(f"knee_solver_paths: --cases: unknown {', '.join(unknown)} (expected some of {', '.join(CASES)})",
+              file=sys.stderr)
+        sys.exit(2)
+    main(float(argv[0]) if argv else 2.5, chosen)
