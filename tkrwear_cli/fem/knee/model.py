@@ -32,8 +32,10 @@ from tkrwear_cli.loading.cycle import control_of, gait_restraint
 from tkrwear_cli.loading.iso14243 import restraint_force, restraint_stiffness
 from tkrwear_cli.materials.registry import make_material
 
-#: the field residual's bound: |R| <= FIELD_RTOL max(F, 100 N) (N), F the frame's axial force
-FIELD_RTOL = 1e-6
+#: the field residual's bound: |R| <= FIELD_RTOL max(F, 100 N) (N), F the frame's axial force. 1e-4 since
+#: 2026-12-24 (1e-6 before): the same gait figures to 0.02 % at h 2.5 mm and at level medium, and the same interval
+#: volumes to 0.005 % in a prediction, with 4-15 % fewer Newton iterations (docs/knee_gait.md, "Session 10")
+FIELD_RTOL = 1e-4
 #: the bounds of the scalar equations in units of max(F, 100 N): axial force (N), moment (N mm), ML force (N),
 #: AP force (N), IE torque (N mm); the ML one is the free-ML search's ``ML_TOL``
 EQUATION_RTOLS = (1e-6, 2e-5, ML_TOL, ML_TOL, 2e-5)
