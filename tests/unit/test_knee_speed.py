@@ -48,9 +48,9 @@ def plain(mesh):
     return res
 
 
-def _same_state(a, b, rtol=1e-6):
+def _same_state(a, b, rtol=1e-6, n_frames=len(FRAMES)):
     assert a.error is None and b.error is None, (a.error, b.error)
-    assert len(a.records) == len(b.records) == len(FRAMES)
+    assert len(a.records) == len(b.records) == n_frames
     for ra, rb in zip(a.records, b.records):
         F = ra.axial_force_n
         assert abs(ra.force_residual_n) <= 1e-6 * F and abs(rb.force_residual_n) <= 1e-6 * F
@@ -86,6 +86,26 @@ def test_split_tangent_gives_the_full_assembly_state_on_the_same_newton_path(mes
 def test_mumps_blr_gives_the_lu_state(mesh, plain):
     """``solver.mumps_blr_tolerance``: the approximate factors change no converged figure beyond 1e-6."""
     _same_state(plain, run_knee_gait(_cfg(mumps_blr_tolerance=1e-8), mesh, frames=FRAMES, cycles=1))
+
+
+def test_the_field_bound_of_1e_4_F_gives_the_1e_6_F_state_in_fewer_iterations(mesh, monkeypatch):
+    """``FIELD_RTOL``: |R| <= 1e-4 max(F, 100 N) (the default since 2026-12-24) against the former 1e-6, on 12 frames
+    of the ISO 14243-3 cycle from the seated insert: the last quadratic iterations it drops change the micromotion,
+    depths, forces and pressures by less than 1e-4 relative, no frame takes more iterations and some take fewer.
+    The force balance (``EQUATION_RTOLS``, 1e-6 F) holds in both."""
+    import tkrwear_cli.fem.knee.model as model
+    from tkrwear_cli.fem.knee.driver import gait_frames
+
+    assert model.FIELD_RTOL == 1e-4
+    frames = gait_frames(_cfg(), 12)
+    loose = run_knee_gait(_cfg(), mesh, frames=frames, cycles=1)
+    monkeypatch.setattr(model, "FIELD_RTOL", 1e-6)
+    tight = run_knee_gait(_cfg(), mesh, frames=frames, cycles=1)
+    _same_state(tight, loose, rtol=1e-4, n_frames=12)
+    its = [(r.newton_iterations, t.newton_iterations) for r, t in zip(loose.records, tight.records)]
+    assert all(a <= b for a, b in its) and sum(a for a, _ in its) < sum(b for _, b in its), its
+    assert all(r.residual_norm_n <= 1e-4 * max(r.axial_force_n, 100.0) for r in loose.records)
+    assert all(t.residual_norm_n <= 1e-6 * max(t.axial_force_n, 100.0) for t in tight.records)
 
 
 def test_gait_progress_counts_runs_cycles_and_a_shrinking_time_left():
