@@ -52,6 +52,8 @@ def dump(run: Path, at: int) -> None:
     from tkrwear_cli.config.knee import KneeRunConfig
     from tkrwear_cli.fem.knee.driver import gait_frames, run_knee_gait
 
+    if not (run / "mesh" / "config.json").is_file():
+        _refuse(f"{run / 'mesh' / 'config.json'}: missing (expected the run directory of `tkrwear mesh`)")
     cfg = KneeRunConfig.model_validate(json.loads((run / "mesh" / "config.json").read_text()))
     solve_all, calls = bordered.BorderedNewton._solve_all, [0]
 
@@ -76,12 +78,19 @@ def dump(run: Path, at: int) -> None:
     except Dumped:
         print(f"tangent of Newton iteration {at} -> {NPZ}")
         return
-    raise SystemExit(f"knee_factorisation: {run}: fewer than {at} Newton iterations in the first 3 frames")
+    _refuse(f"{run}: fewer than {at} Newton iterations in the first 3 frames")
+
+
+def _refuse(message: str) -> None:
+    print(f"knee_factorisation: {message}", file=sys.stderr)
+    sys.exit(2)
 
 
 def _load():
     import scipy.sparse as sp
 
+    if not NPZ.is_file():
+        _refuse(f"{NPZ}: no tangent; run `python knee_factorisation.py dump RUN` first")
     d = np.load(NPZ)
     return sp.csr_matrix((d["data"], d["indices"], d["indptr"])), d["rhs"], d["x"]
 
@@ -180,7 +189,7 @@ def main(argv: list[str]) -> None:
         try:
             import pypardiso  # noqa: F401
         except ImportError:
-            raise SystemExit("knee_factorisation: pardiso needs a Python with pypardiso (see the module docstring)")
+            _refuse("pardiso needs a Python with pypardiso (see the module docstring)")
         rows = []
         for t in (1, 2):
             env = {**os.environ, "MKL_NUM_THREADS": str(t), "OMP_NUM_THREADS": str(t)}
@@ -191,8 +200,7 @@ def main(argv: list[str]) -> None:
     elif verb == "_pardiso_row":
         print(json.dumps(time_pardiso(int(argv[1]))))
     else:
-        print(f"knee_factorisation: unknown verb {verb!r} (expected dump, time or pardiso)", file=sys.stderr)
-        sys.exit(2)
+        _refuse(f"unknown verb {verb!r} (expected dump, time or pardiso)")
 
 
 if __name__ == "__main__":

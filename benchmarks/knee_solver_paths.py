@@ -24,14 +24,14 @@ Per case: Newton iterations per frame (first / last cycle), the converged state 
 frame 2 of 100: femur ML, medial depth, AP micromotion medial / lateral, |R|), the last cycle's AP micromotion,
 cumulative backside micromotion and the wear integrals of ``knee_mesh_convergence.wear_integrals`` (Archard
 sum and energy_mo periodic volume per cycle, articular / backside), each with its change (%) against
-``field_rtol_1e-6``. The AMK dimensions are assumptions (docs/geometry.md). Writes benchmarks/out/knee_solver_paths.{csv,md};
-nothing is asserted.
+``field_rtol_1e-6``. The AMK dimensions are assumptions (docs/geometry.md). Writes
+benchmarks/out/knee_solver_paths.{csv,md}; nothing is asserted.
 
 Resume: rows already in the CSV with the same case and mesh size are read back.
 
-Usage: ``python knee_solver_paths.py [--cases A,B,...] [SIZE_CONTACT_MM]`` (default: every case, 2.5 mm; ``default``
-and ``field_rtol_1e-6`` are always run, the latter as the reference; rows of other cases already in the table stay). Other sizes than 2.5 mm write ``knee_solver_paths_h<SIZE>.{csv,md}`` (the medium
-mesh: 0.889).
+Usage: ``python knee_solver_paths.py [--cases A,B,...] [SIZE_CONTACT_MM]`` (default: every case, 2.5 mm;
+``default`` and ``field_rtol_1e-6`` are always run, the latter as the reference; rows of other cases already in the
+table stay). Other sizes than 2.5 mm write ``knee_solver_paths_h<SIZE>.{csv,md}`` (the medium mesh: 0.889).
 """
 
 from __future__ import annotations
@@ -133,8 +133,8 @@ def main(size_mm: float, cases=tuple(CASES)) -> None:
             "the preconditioning cycles from the seated insert, the regularised friction law; *_at_2pct_* = the state "
             "at 2 % of cycle 1 (the first frame of 50 from the seated insert); the other figures are the last "
             "cycle's; *_change_pct against the field_rtol_1e-6 row (the shipped settings until 2026-12-24)",
-            "cases (module docstring): field bound FIELD_RTOL (None: as shipped), factor on EQUATION_RTOLS, FREE_STEPS, "
-            "free_growth, frames: "
+            "cases (module docstring): field bound FIELD_RTOL (None: as shipped), factor on EQUATION_RTOLS, "
+            "FREE_STEPS, free_growth, frames: "
             + "; ".join(f"{k} {v}" for k, v in CASES.items()),
             "archard_* = sum over frames and nodes of p S NA per cycle (N mm); energy_mo_* = the default wear law's "
             "periodic volume per cycle (mm^3); both from knee_mesh_convergence",
