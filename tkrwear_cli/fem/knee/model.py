@@ -36,6 +36,10 @@ from tkrwear_cli.materials.registry import make_material
 #: 2026-12-24 (1e-6 before): the same gait figures to 0.02 % at h 2.5 mm and at level medium, and the same interval
 #: volumes to 0.005 % in a prediction, with 4-15 % fewer Newton iterations (docs/knee_gait.md, "Session 10")
 FIELD_RTOL = 1e-4
+#: the field bound while an Uzawa loop makes the stick exact (``contact.uzawa_iterations`` > 0 with the return map: the
+#: Ti tray's default). Its stuck nodes' remaining motion is only within ``contact.uzawa_tol_mm`` on a state solved to
+#: 1e-6 F (at 1e-4 F: 0.19 um against the 0.1 um bound, tests/unit/test_knee_friction.py)
+FIELD_RTOL_EXACT_STICK = 1e-6
 #: the bounds of the scalar equations in units of max(F, 100 N): axial force (N), moment (N mm), ML force (N),
 #: AP force (N), IE torque (N mm); the ML one is the free-ML search's ``ML_TOL``
 EQUATION_RTOLS = (1e-6, 2e-5, ML_TOL, ML_TOL, 2e-5)
@@ -353,7 +357,8 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
             self.last_predictor = self.predict(kin, step_len)
         s = self.cfg.solver
         F_scale = max(kin.axial_force_n, 100.0)
-        tols = dict(tol_r=FIELD_RTOL * F_scale, tol_g=self.equation_tolerances(F_scale),
+        rtol = FIELD_RTOL_EXACT_STICK if self.uzawa_states and self.cfg.contact.uzawa_iterations else FIELD_RTOL
+        tols = dict(tol_r=rtol * F_scale, tol_g=self.equation_tolerances(F_scale),
                     max_it=s.max_newton_iterations, on_singular=self.recontact_step)
         if not predict:  # the Uzawa re-solves: the joint bordered Newton from the converged state
             return self.solver.solve(self._targets(kin), **tols, on_iterate=on_iterate)
