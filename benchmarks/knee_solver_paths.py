@@ -50,6 +50,7 @@ CASES = {
     "free_steps_2": (1e-6, 1.0, 2, 1e6, 50),
     "free_growth_1e2": (1e-6, 1.0, 4, 1e2, 50),
     "free_growth_1e4": (1e-6, 1.0, 4, 1e4, 50),
+    "field_rtol_1e-3": (1e-3, 1.0, 4, 1e6, 50),
     "field_rtol_1e-3_eq_x10": (1e-3, 10.0, 4, 1e6, 50),
     "tight": (1e-9, 1e-3, 4, 1e6, 50),
     "tight_free_steps_0": (1e-9, 1e-3, 0, 1e6, 50),
