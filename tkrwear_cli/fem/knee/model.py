@@ -134,6 +134,8 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
         tray_tags = {int(p.acts_on) for p in self.tray_pieces}
         self.uzawa_states = [st for tag, st in self.friction_states.items()
                              if cfg.contact.uzawa_surfaces == "all" or tag in tray_tags]
+        #: an Uzawa loop makes the stick exact on each converged (sub)step (its field bound: FIELD_RTOL_EXACT_STICK)
+        self.exact_stick = bool(self.uzawa_states) and cfg.contact.uzawa_iterations > 0
         self.last_stick_residual_mm = float("nan")  #: the Uzawa loop's last remaining stick motion (mm)
         #: Uzawa loop counters over the model's life: (sub)steps that entered it, multiplier updates (re-solves)
         self.uzawa_counts = {"steps": 0, "updates": 0}
@@ -357,7 +359,7 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
             self.last_predictor = self.predict(kin, step_len)
         s = self.cfg.solver
         F_scale = max(kin.axial_force_n, 100.0)
-        rtol = FIELD_RTOL_EXACT_STICK if self.uzawa_states and self.cfg.contact.uzawa_iterations else FIELD_RTOL
+        rtol = FIELD_RTOL_EXACT_STICK if self.exact_stick else FIELD_RTOL
         tols = dict(tol_r=rtol * F_scale, tol_g=self.equation_tolerances(F_scale),
                     max_it=s.max_newton_iterations, on_singular=self.recontact_step)
         if not predict:  # the Uzawa re-solves: the joint bordered Newton from the converged state
@@ -448,7 +450,7 @@ class KneeGaitModel(Predictors, FreeMLSearch, ForceControlSearch, Measures):
             sub = start.lerp(target, goal)
             res = self.solve(sub, ramp, step_len=goal - done)
             n_it += res.iterations
-            if res.converged and self.uzawa_states and self.cfg.contact.uzawa_iterations:
+            if res.converged and self.exact_stick:
                 res, n_more = self._uzawa(sub, ramp, goal - done, res)
                 n_it += n_more
             if res.converged:
