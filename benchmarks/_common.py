@@ -117,6 +117,12 @@ def add_changes(rows: list[dict], reference: str, keys, key: str = "case") -> No
             r[f"{k}_change_pct"] = 100.0 * (r[k] / ref[k] - 1.0) if ref else float("nan")
 
 
+def refuse(script: str, message: str) -> None:
+    """Bad input of a benchmark script: one line ``<script>: <message>`` on stderr, exit status 2."""
+    print(f"{script}: {message}", file=sys.stderr)
+    sys.exit(2)
+
+
 def machine_note() -> str:
     return f"{os.cpu_count()} cores; timings are wall-clock on a shared machine (not asserted)"
 

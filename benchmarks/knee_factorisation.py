@@ -38,7 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
-OUT = Path(__file__).resolve().parent / "out"
+from _common import OUT, machine_note, read_typed_csv, refuse, write_tables
+
 NPZ = OUT / "tmp" / "knee_tangent.npz"
 NAME = "knee_factorisation"
 REPEATS = 4
@@ -82,8 +83,7 @@ def dump(run: Path, at: int) -> None:
 
 
 def _refuse(message: str) -> None:
-    print(f"knee_factorisation: {message}", file=sys.stderr)
-    sys.exit(2)
+    refuse("knee_factorisation", message)
 
 
 def _load():
@@ -164,9 +164,6 @@ def time_pardiso(threads: int) -> dict:
 
 
 def write(rows: list[dict]) -> None:
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from _common import machine_note, read_typed_csv, write_tables
-
     old = [r for r in read_typed_csv(OUT / f"{NAME}.csv", ("solver",), ("dofs", "nnz", "threads"))
            if r["solver"] not in {n["solver"] for n in rows}]
     write_tables(NAME, "Knee tangent: numeric factorisation by direct solver", old + rows, [

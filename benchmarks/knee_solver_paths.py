@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import sys
 
-from _common import OUT, add_changes, machine_note, option, read_typed_csv, without_changes, write_tables
+from _common import OUT, add_changes, machine_note, option, read_typed_csv, refuse, without_changes, write_tables
 
 #: name -> (field bound FIELD_RTOL, EQUATION_RTOLS factor, FREE_STEPS, free_growth, frames per cycle); ``None``: the
 #: shipped module constant
@@ -147,7 +147,5 @@ if __name__ == "__main__":
     chosen = option(argv, "--cases", ",".join(CASES)).split(",")
     unknown = sorted(set(chosen) - set(CASES))
     if unknown:
-        print(f"knee_solver_paths: --cases: unknown {', '.join(unknown)} (expected some of {', '.join(CASES)})",
-              file=sys.stderr)
-        sys.exit(2)
+        refuse("knee_solver_paths", f"--cases: unknown {', '.join(unknown)} (expected some of {', '.join(CASES)})")
     main(float(argv[0]) if argv else 2.5, chosen)
