@@ -28,7 +28,7 @@ varus-valgus tilt follow from its own equilibrium (``KneeRigidModel.solve_frame`
 frame's (its equilibrium on a coarse J2-RB contact is not unique; a start that followed the iterates
 would make the residual depend on the path). The 2 x 2 system is solved by chord iterations with a
 wide finite-difference Jacobian, then Gauss-Seidel sweeps of bracketed 1-D solves
-(:func:`~tkrwear_cli.contact.knee_rigid.regula_falsi`) with local Newton steps (:meth:`ForceControl.solve_frame`).
+(:func:`~tkrwear_cli.contact.roots.regula_falsi`) with local Newton steps (:meth:`ForceControl.solve_frame`).
 Tolerance as motion: ``|R_AP| <= 0.005 mm k_AP``, ``|R_IE| <= 0.01 deg k_IE`` (``KINEMATIC_TOL``; ``k``
 the frame's chord stiffness of contact and restraint, bounded by :meth:`ForceControl.stiffness`). Where
 the femur's own equilibrium jumps between two branches (a node stepping onto the J2-RB first-contact
@@ -55,7 +55,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tkrwear_cli.contact.knee_rigid import regula_falsi
+from tkrwear_cli.contact.roots import regula_falsi
 from tkrwear_cli.contact.rigid_pose import FemurPose, shear_traction, slip_increment
 from tkrwear_cli.errors import ConvergenceError
 from tkrwear_cli.geometry.rotations import rz
@@ -216,7 +216,7 @@ class ForceControl:
         Chord iterations ``x <- x - J^{-1} R(x)`` with ``J`` the finite-difference Jacobian over
         ``FD_STEP`` (wide enough to step over the nodes entering contact); if they stop
         contracting, Gauss-Seidel sweeps of bracketed 1-D solves (``R_AP`` decreases with ``a``,
-        ``R_IE`` with ``psi``; :func:`~tkrwear_cli.contact.knee_rigid.regula_falsi`), which land on
+        ``R_IE`` with ``psi``; :func:`~tkrwear_cli.contact.roots.regula_falsi`), which land on
         a first-contact riser when the root is there.
 
         Raises

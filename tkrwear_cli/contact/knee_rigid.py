@@ -84,6 +84,7 @@ from tkrwear_cli.config.knee import KneeRunConfig
 from tkrwear_cli.contact.rigid_body import make_pressure_model
 from tkrwear_cli.errors import ConvergenceError, TkrwearError
 from tkrwear_cli.contact.rigid_parts import femoral_component
+from tkrwear_cli.contact.roots import regula_falsi
 from tkrwear_cli.contact.rigid_pose import (  # noqa: F401 (the fast path's public names)
     ARTICULAR_TAGS, ArticularSurface, FemurPose, read_articular_surface, shear_traction, slip_increment,
 )
@@ -361,38 +362,6 @@ class KneeRigidModel:
         if vv not in last:
             my(vv)
         return last[vv], vv
-
-
-def regula_falsi(fun, a, fa, b, fb, ftol, xtol, maxiter=400):
-    """Root of ``fun`` in the bracket [a, b] (fa, fb of opposite signs): Illinois regula falsi
-    with a bisection safeguard, stopped at |f| <= ftol or a bracket narrower than xtol
-    (relative to max(1, |x|)); returns the end with the smaller |f| in the latter case."""
-    side = 0
-    width = abs(b - a)
-    for it in range(maxiter):
-        c = (fa * b - fb * a) / (fa - fb)
-        if not (min(a, b) < c < max(a, b)) or (it % 4 == 3 and abs(b - a) > 0.5 * width):
-            c = 0.5 * (a + b)
-        if it % 4 == 3:
-            width = abs(b - a)
-        fc = fun(c)
-        if abs(fc) <= ftol:
-            return c
-        if np.sign(fc) == np.sign(fb):
-            b, fb = c, fc
-            if side == -1:
-                fa *= 0.5
-            side = -1
-        else:
-            a, fa = c, fc
-            if side == 1:
-                fb *= 0.5
-            side = 1
-        if abs(b - a) <= xtol * max(1.0, abs(c)):
-            break
-    else:
-        raise ConvergenceError(f"knee rigid: root not converged in {maxiter} iterations (|f| = {abs(fc):.3g})")
-    return a if abs(fa) <= abs(fb) else b
 
 
 # ----------------------------------------------------------------------------------------
