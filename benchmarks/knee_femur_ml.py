@@ -14,6 +14,7 @@ from __future__ import annotations
 import sys
 
 from _common import ROOT, RUNS, machine_note, write_tables
+from knee_micromotion import cycle_figures
 
 
 def main(size_mm: float, n_frames: int) -> None:
@@ -44,8 +45,7 @@ def main(size_mm: float, n_frames: int) -> None:
                          "newton_iterations": c.newton_iterations, "wall_s": c.wall_s,
                          "max_abs_ml_force_n": max(abs(r.ml_force_residual_n) for r in recs),
                          "femur_ml_travel_mm": max(tx) - min(tx),
-                         "ap_max_medial_um": c.ap_max_medial_um, "ap_max_lateral_um": c.ap_max_lateral_um,
-                         "cumulative_peak_um": c.peak_cumulative_um,
+                         **cycle_figures(c, ("ap_max_medial_um", "ap_max_lateral_um", "cumulative_peak_um")),
                          "seating_iterations": sum(s["iterations"] for s in res.seating)})
     write_tables("knee_femur_ml", "Femur ML free (equilibrium) against held at 0", rows, [
         machine_note(), f"mesh size_contact_mm = {size_mm}, P1, J2, CoCr mu 0.04, {n_frames} ISO 14243-3 frames",

@@ -68,7 +68,7 @@ def run_case(n: int, spacing: str, size_mm: float) -> dict:
     from tkrwear_cli.loading.cycle import gait_cycle
 
     from knee_mesh_convergence import wear_integrals
-    from knee_micromotion import solve_case
+    from knee_micromotion import cycle_figures, solve_case
 
     shipped = driver.gait_frames
 
@@ -90,12 +90,8 @@ def run_case(n: int, spacing: str, size_mm: float) -> dict:
     last = [r for r in res.records if r.cycle == c.cycle]
     row = {"frames": n, "spacing": spacing, "dofs": res.dofs,
            "newton_iterations": sum(r.newton_iterations for r in res.records),
-           "newton_last_cycle": sum(r.newton_iterations for r in last), "wall_s": wall_s, "cpu_s": cpu_s,
-           "ap_max_medial_um": c.ap_max_medial_um, "ap_max_lateral_um": c.ap_max_lateral_um,
-           "ml_range_um": c.ml_range_um, "ie_range_deg": c.ie_range_deg,
-           "cumulative_peak_um": c.peak_cumulative_um, "cumulative_mean_um": c.mean_cumulative_um}
-    row.update(wear_integrals(cfg, res.fields))
-    return row
+           "newton_last_cycle": sum(r.newton_iterations for r in last), "wall_s": wall_s, "cpu_s": cpu_s}
+    return {**row, **cycle_figures(c), **wear_integrals(cfg, res.fields)}
 
 
 NAME = "knee_frame_spacing"

@@ -42,7 +42,7 @@ import os
 import sys
 
 from _common import OUT, RUNS, atomic_write_text, machine_note, option, read_typed_csv, write_tables
-from knee_micromotion import solve_case
+from knee_micromotion import cycle_figures, solve_case
 
 NAME = "knee_mesh_convergence"
 #: the default sizes (mm): the lock height (2.5 mm, the coarsest the design accepts) down to level medium
@@ -120,10 +120,7 @@ def run_row(size_mm: float) -> dict:
            "k_n_n_per_mm3": res.k_n, "n_frames": len(last), "cycles": len(res.cycles),
            "newton_iterations": sum(r.newton_iterations for r in res.records),
            "newton_iterations_last_cycle": c.newton_iterations, "wall_s": wall_s, "cpu_s": cpu_s,
-           "load_1min_at_start": load0,
-           "ap_max_medial_um": c.ap_max_medial_um, "ap_max_lateral_um": c.ap_max_lateral_um,
-           "ml_range_um": c.ml_range_um, "ie_range_deg": c.ie_range_deg,
-           "cumulative_peak_um": c.peak_cumulative_um, "cumulative_mean_um": c.mean_cumulative_um,
+           "load_1min_at_start": load0, **cycle_figures(c),
            "peak_pressure_articular_mpa": max(r.max_pressure_articular_mpa for r in last),
            "peak_pressure_backside_mpa": max(r.max_pressure_backside_mpa for r in last),
            "articular_area_peak_load_mm2": peak_load_area_mm2(res.fields)}

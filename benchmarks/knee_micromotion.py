@@ -86,6 +86,17 @@ CASES = [
 ]
 
 
+#: the last cycle's headline figures of a knee benchmark row: column -> ``CycleSummary`` attribute
+CYCLE_FIGURES = {"ap_max_medial_um": "ap_max_medial_um", "ap_max_lateral_um": "ap_max_lateral_um",
+                 "ml_range_um": "ml_range_um", "ie_range_deg": "ie_range_deg",
+                 "cumulative_peak_um": "peak_cumulative_um", "cumulative_mean_um": "mean_cumulative_um"}
+
+
+def cycle_figures(c, columns=tuple(CYCLE_FIGURES)) -> dict:
+    """The columns ``columns`` of :data:`CYCLE_FIGURES` from the ``CycleSummary`` ``c`` (um, deg)."""
+    return {k: getattr(c, CYCLE_FIGURES[k]) for k in columns}
+
+
 def solve_case(material, finish, pin_c, rail_c, femur_ml="free", *, size_mm, design="amk_dovetail", lock=None,
                law="regularised", gait=None, contact=None):
     """Mesh (cached under ``runs/bench``) and run the knee gait of one case.
@@ -134,9 +145,7 @@ def run_case(material, finish, pin_c, rail_c, femur_ml="free", *, size_mm, desig
     tx = [r.ml_translation_mm for r in last]
     return {"source": "tkrwear", "friction_law": law, "design": design, "size_contact_mm": size_mm,
             "interference_mm": cfg.lock.interference_mm, "material": material, "tray": finish, "femur_ml": femur_ml, "pin_clearance_mm": pin_c,
-            "rail_clearance_mm": rail_c, "ap_max_medial_um": c.ap_max_medial_um, "ap_max_lateral_um": c.ap_max_lateral_um,
-            "ml_range_um": c.ml_range_um, "ie_range_deg": c.ie_range_deg,
-            "cumulative_peak_um": c.peak_cumulative_um, "cumulative_mean_um": c.mean_cumulative_um,
+            "rail_clearance_mm": rail_c, **cycle_figures(c),
             "femur_ml_travel_mm": max(tx) - min(tx), "cycles": len(res.cycles),
             "newton_iterations": sum(r.newton_iterations for r in res.records),
             "max_force_residual_n": max(abs(r.force_residual_n) for r in res.records),

@@ -72,7 +72,7 @@ def run_case(name: str, size_mm: float) -> dict:
     from tkrwear_cli.fem.bordered import BorderedNewton
 
     from knee_mesh_convergence import wear_integrals
-    from knee_micromotion import solve_case
+    from knee_micromotion import cycle_figures, solve_case
 
     field_rtol, g_x, free_steps, free_growth, frames = CASES[name]
     kept = (model.FIELD_RTOL, model.EQUATION_RTOLS, model.FREE_STEPS, BorderedNewton.__init__)
@@ -100,11 +100,9 @@ def run_case(name: str, size_mm: float) -> dict:
            "depth_medial_at_2pct_um": 1e3 * first.depth_medial_mm,
            "ap_medial_at_2pct_um": first.ap_micromotion_medial_um,
            "ap_lateral_at_2pct_um": first.ap_micromotion_lateral_um,
-           "residual_at_2pct_n": first.residual_norm_n,
-           "ap_max_medial_um": c.ap_max_medial_um, "ap_max_lateral_um": c.ap_max_lateral_um,
-           "cumulative_peak_um": c.peak_cumulative_um, "cumulative_mean_um": c.mean_cumulative_um}
-    row.update(wear_integrals(cfg, res.fields))
-    return row
+           "residual_at_2pct_n": first.residual_norm_n}
+    figures = cycle_figures(c, ("ap_max_medial_um", "ap_max_lateral_um", "cumulative_peak_um", "cumulative_mean_um"))
+    return {**row, **figures, **wear_integrals(cfg, res.fields)}
 
 
 NAME = "knee_solver_paths"
