@@ -103,18 +103,18 @@ def write_tables(name: str, title: str, rows: list[dict], comments: list[str], f
     return md
 
 
-def without_changes(row: dict) -> dict:
-    """``row`` without its ``*_change_pct`` columns (a row read back before :func:`add_changes` recomputes them)."""
-    return {k: v for k, v in row.items() if not k.endswith("_change_pct")}
+def without_changes(row: dict, suffix: str = "_change_pct") -> dict:
+    """``row`` without its ``*<suffix>`` columns (a row read back before :func:`add_changes` recomputes them)."""
+    return {k: v for k, v in row.items() if not k.endswith(suffix)}
 
 
-def add_changes(rows: list[dict], reference: str, keys, key: str = "case") -> None:
-    """Set ``<k>_change_pct = 100 (row[k] / ref[k] - 1)`` on every row for ``k`` in ``keys``, ``ref`` the row whose
+def add_changes(rows: list[dict], reference: str, keys, key: str = "case", suffix: str = "_change_pct") -> None:
+    """Set ``<k><suffix> = 100 (row[k] / ref[k] - 1)`` on every row for ``k`` in ``keys``, ``ref`` the row whose
     ``key`` is ``reference`` (NaN while it is not among ``rows``)."""
     ref = next((r for r in rows if r[key] == reference), None)
     for r in rows:
         for k in keys:
-            r[f"{k}_change_pct"] = 100.0 * (r[k] / ref[k] - 1.0) if ref else float("nan")
+            r[f"{k}{suffix}"] = 100.0 * (r[k] / ref[k] - 1.0) if ref else float("nan")
 
 
 def refuse(script: str, message: str) -> None:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import sys
 import time
 
-from _common import OUT, machine_note, read_typed_csv, write_tables
+from _common import OUT, add_changes, machine_note, read_typed_csv, without_changes, write_tables
 from knee_micromotion import LAWS
 
 #: case -> the contact settings (the tray finish is added); "regularised" and "tray_exact" are the references
@@ -35,6 +35,8 @@ CASES = {
 }
 FIGURES = ("ap_max_medial_um", "ap_max_lateral_um", "ml_range_um", "ie_range_deg", "cumulative_peak_um",
            "cumulative_mean_um")
+#: the figures compared with the tray's exact stick
+COMPARED = ("ap_max_medial_um", "ap_max_lateral_um", "cumulative_peak_um", "cumulative_mean_um")
 NAME = "knee_friction_law_cocr"
 
 
@@ -54,14 +56,12 @@ def main(size_mm: float) -> None:
             if r["size_contact_mm"] == size_mm}
     rows = []
     for case in CASES:
-        row = {k: v for k, v in done[case].items() if "_vs_" not in k} if case in done else run(case, size_mm)
+        row = without_changes(done[case], "_vs_tray_exact_pct") if case in done else run(case, size_mm)
         rows.append(row)
-        by = {r["case"]: r for r in rows}
+        reg = next((r for r in rows if r["case"] == "regularised"), None)
         for r in rows:
-            reg, ex = by.get("regularised"), by.get("tray_exact")
             r["newton_vs_regularised"] = r["newton_iterations"] / reg["newton_iterations"] if reg else float("nan")
-            for k in ("ap_max_medial_um", "ap_max_lateral_um", "cumulative_peak_um", "cumulative_mean_um"):
-                r[f"{k}_vs_tray_exact_pct"] = 100.0 * (r[k] / ex[k] - 1.0) if ex else float("nan")
+        add_changes(rows, "tray_exact", COMPARED, suffix="_vs_tray_exact_pct")
         print(case, {k: row[k] for k in ("newton_iterations", "ap_max_medial_um", "ap_max_lateral_um")}, flush=True)
         write_tables(NAME, f"Exact stick on the polished CoCr tray: friction-law settings (h {size_mm} mm)", rows, [
             machine_note(), f"mesh size_contact_mm = {size_mm}; J2, polished CoCr (mu 0.04), pin 0, ML free, "
