@@ -107,6 +107,54 @@ def _cannot_decide(rows: LoopData, sel: dict, evals_by_name: dict) -> list[str]:
     return out
 
 
+def _model_effect_records(sel: dict, fitted, n_rows: int) -> list[dict]:
+    """The calibration and the selected effects of ``fitted`` (a fitted ``Stack``), one report record each."""
+    lv = fitted.level
+    cal_fit = EffectFit("calibration", {f"factor_{s}": f for s, f in lv.factor.items()},
+                        {f"factor_{s}": e for s, e in lv.se.items()}, tuple(f"factor_{s}" for s in lv.factor), {}, 0.0,
+                        n_rows)
+    records = []
+    for name, fit in (("calibration", cal_fit),) + tuple(fitted.fits):
+        eff = EFFECTS[name]
+        records.append({
+            "name": name, "mechanism": eff.mechanism, "kind": eff.kind, "equation": eff.equation,
+            "params": {n: {"value": fit.values[n], "se": fit.se[n], "unit": eff.param(n).unit,
+                           "meaning": eff.param(n).meaning} for n in fit.fitted},
+            "references": fit.refs, "meaning": interpret(eff, fit), "physics": eff.physics,
+            "literature": list(eff.literature), "toml": to_toml(eff, fit),
+            "same_mechanism_forms": sel["forms"].get(name, []),
+            "fitted_on": "all measured rows (in sample); its skill is in out_of_sample"})
+    return records
+
+
+def _ambiguous_record(evs: list[dict]) -> dict:
+    """One group of candidates the rule cannot tell apart (their evaluations ``evs``), as reported."""
+    mechs = sorted({e["mechanism"] for e in evs})
+    return {"candidates": [{"name": e["name"], "mechanism": e["mechanism"], "bic": e["bic"],
+                            "oos_rms_pct": e["oos_rms_pct"], "split": e["split"]} for e in evs],
+            "mechanisms": mechs, "rule": f"out-of-sample RMSE within SE or |delta-BIC| < {AMBIGUOUS_DBIC:g}",
+            "would_separate": _separating(mechs)}
+
+
+def _next_test(rows, base, predictions, targets, tbase, band, ambiguous, amb_fits, conditions, meas_kind, surfaces):
+    """The test conditions ranked by how far apart they put the first ambiguous group's candidates
+    (:func:`rank_conditions`): the measured ones, the test continued beyond the last measured interval, the
+    config's predicted conditions and the caller's ``conditions``. ``targets`` / ``tbase`` are the band's target
+    rows and their predictions (mm^3), ``amb_fits`` the stacks fitted in the round that found the ambiguity."""
+    conds = measurement_conditions(rows, base)
+    beyond = targets.interval_start_mc >= band["last_measured_mc"] - 1e-9
+    if beyond.any():
+        conds[f"cycles_to_{targets.interval_end_mc.max():g}_mc"] = (
+            targets.subset(beyond), tbase[beyond],
+            f"continue the test beyond {band['last_measured_mc']:g} Mc to {targets.interval_end_mc.max():g} Mc")
+    for c in sorted(set(predictions.condition) - set(rows.condition)):  # the config's conditions, predicted
+        t, b = target_rows(predictions, c, meas_kind, surfaces)
+        conds[f"condition_{c}"] = (t, b, f"the config's test condition '{c}' (simulated by predict)")
+    conds.update((conditions(rows) if callable(conditions) else conditions) or {})
+    cand = {c["name"]: amb_fits[c["name"]] for c in ambiguous[0]["candidates"]}
+    return rank_conditions(rows, cand, conds)
+
+
 def run_diagnose(measured: MeasuredData, predictions: Predictions, effects=None, max_rounds: int = 3,
                  law: str | None = None, law_params: dict | None = None, conditions: dict | None = None,
                  n_boot: int = 200, seed: int = 0) -> dict:
@@ -141,29 +189,8 @@ def run_diagnose(measured: MeasuredData, predictions: Predictions, effects=None,
         for ev in rd["candidates"]:
             candidates.append(_candidate_record(ev, rd["round"], rd["accepted"]))
             evals_by_name.setdefault(ev["name"], ev)
-    selected = []
-    lv = fitted.level
-    cal_fit = EffectFit("calibration", {f"factor_{s}": f for s, f in lv.factor.items()},
-                        {f"factor_{s}": e for s, e in lv.se.items()}, tuple(f"factor_{s}" for s in lv.factor), {}, 0.0,
-                        rows.n_rows)
-    for name, fit in (("calibration", cal_fit),) + tuple(fitted.fits):
-        eff = EFFECTS[name]
-        selected.append({
-            "name": name, "mechanism": eff.mechanism, "kind": eff.kind, "equation": eff.equation,
-            "params": {n: {"value": fit.values[n], "se": fit.se[n], "unit": eff.param(n).unit,
-                           "meaning": eff.param(n).meaning} for n in fit.fitted},
-            "references": fit.refs, "meaning": interpret(eff, fit), "physics": eff.physics,
-            "literature": list(eff.literature), "toml": to_toml(eff, fit),
-            "same_mechanism_forms": sel["forms"].get(name, []),
-            "fitted_on": "all measured rows (in sample); its skill is in out_of_sample"})
-    ambiguous = []
-    for grp in sel["ambiguous"]:
-        evs = [evals_by_name[n] for n in grp]
-        mechs = sorted({e["mechanism"] for e in evs})
-        ambiguous.append({"candidates": [{"name": e["name"], "mechanism": e["mechanism"], "bic": e["bic"],
-                                          "oos_rms_pct": e["oos_rms_pct"], "split": e["split"]} for e in evs],
-                          "mechanisms": mechs, "rule": f"out-of-sample RMSE within SE or |delta-BIC| < {AMBIGUOUS_DBIC:g}",
-                          "would_separate": _separating(mechs)})
+    selected = _model_effect_records(sel, fitted, rows.n_rows)
+    ambiguous = [_ambiguous_record([evals_by_name[n] for n in grp]) for grp in sel["ambiguous"]]
 
     remaining = [t for t in structure_tests(rows, after) if t["p_holm"] < UNEXPLAINED_ALPHA]
     # the stacks fitted in the round that found the ambiguity (no refit)
@@ -179,21 +206,8 @@ def run_diagnose(measured: MeasuredData, predictions: Predictions, effects=None,
     band = prediction_band(rows, base, final, targets, tbase, n_boot=n_boot, seed=seed)
     band_cal = prediction_band(rows, base, Stack(), targets, tbase, n_boot=n_boot, seed=seed)
 
-    next_test = []
-    if ambiguous:
-        conds = measurement_conditions(rows, base)
-        beyond = targets.interval_start_mc >= band["last_measured_mc"] - 1e-9
-        if beyond.any():
-            conds[f"cycles_to_{targets.interval_end_mc.max():g}_mc"] = (
-                targets.subset(beyond), tbase[beyond],
-                f"continue the test beyond {band['last_measured_mc']:g} Mc to {targets.interval_end_mc.max():g} Mc")
-        for c in sorted(set(predictions.condition) - set(rows.condition)):  # the config's conditions, predicted
-            t, b = target_rows(predictions, c, meas_kind, surfaces)
-            conds[f"condition_{c}"] = (t, b, f"the config's test condition '{c}' (simulated by predict)")
-        conds.update((conditions(rows) if callable(conditions) else conditions) or {})
-        grp = ambiguous[0]["candidates"]
-        cand = {c["name"]: amb_fits[c["name"]] for c in grp}
-        next_test = rank_conditions(rows, cand, conds)
+    next_test = _next_test(rows, base, predictions, targets, tbase, band, ambiguous, amb_fits, conditions,
+                           meas_kind, surfaces) if ambiguous else []
 
     status = ("unexplained" if remaining else "ambiguous" if ambiguous else "effects_selected" if fitted.fits else
               "calibration_only")
