@@ -229,7 +229,35 @@ class KneeDesign(Section):
                 f"insert.outline_corner_radius_mm: {ins.outline_corner_radius_mm} mm, expected at most "
                 f"half the smaller of insert_ml_width_mm and insert_ap_depth_mm"
             )
-        # femur
+        self._check_femur(W)
+        a_c = self._check_dishes(W, D)
+        s2 = fem.condyle_spacing_mm / 2
+        h = self.lock_height_mm
+        if h > self.dish_bottom_z_mm - min_wall:
+            raise ValueError(
+                f"lock: height {h} mm, expected <= dish bottom z - {min_wall} mm = {self.dish_bottom_z_mm - min_wall:.4g} mm"
+            )
+        if lock.kind == "dovetail":
+            self._check_dovetail(W, D, T, s2, a_c, min_wall)
+        else:
+            self._check_rim(W, s2, a_c, min_wall)
+        # tray
+        if tray.tray_ml_width_mm < W or tray.tray_ap_depth_mm < D:
+            raise ValueError(
+                f"tray.tray_ml_width_mm: tray {tray.tray_ml_width_mm} x {tray.tray_ap_depth_mm} mm, expected "
+                f"at least the insert's {W} x {D} mm"
+            )
+        # mesh
+        if self.mesh.size_contact_mm > h:
+            raise ValueError(
+                f"mesh.size_contact_mm: {self.mesh.size_contact_mm} mm, expected <= the lock height {h} mm "
+                f"(at least one element across the lock faces)"
+            )
+        return self
+
+    def _check_femur(self, W: float) -> None:
+        """The femoral condyles: a J-curve, a torus each, side by side within the insert's ML width ``W`` (mm)."""
+        fem = self.femur
         if fem.sagittal_radius_posterior_mm > fem.sagittal_radius_distal_mm:
             raise ValueError(
                 f"femur.sagittal_radius_posterior_mm: {fem.sagittal_radius_posterior_mm} mm, expected "
@@ -255,7 +283,11 @@ class KneeDesign(Section):
                 f"femur.condyle_width_mm: {fem.condyle_width_mm} mm, expected < condyle_spacing_mm "
                 f"= {fem.condyle_spacing_mm} mm (the condyles would overlap)"
             )
-        # dishes
+
+    def _check_dishes(self, W: float, D: float) -> float:
+        """The dishes inside the insert's ``W`` x ``D`` (mm) periphery and clear of the PCL cut-out; returns their
+        coronal half width (mm)."""
+        ins, fem = self.insert, self.femur
         if ins.dish_depth_mm >= self.dish_coronal_radius_mm:
             raise ValueError(
                 f"insert.dish_depth_mm: {ins.dish_depth_mm} mm, expected < dish coronal radius "
@@ -283,90 +315,80 @@ class KneeDesign(Section):
                 "insert.pcl_cutout_width_mm: expected width <= insert_ml_width_mm / 3 and "
                 "pcl_cutout_depth_mm <= insert_ap_depth_mm / 2"
             )
-        # lock
-        h = self.lock_height_mm
-        if h > self.dish_bottom_z_mm - min_wall:
+        return a_c
+
+    def _check_dovetail(self, W: float, D: float, T: float, s2: float, a_c: float, min_wall: float) -> None:
+        """The dovetail rails and pin: undercut, fit, pin hole and the PE wall ``min_wall`` (mm) to the dishes
+        (``s2`` the half condyle spacing, ``a_c`` the dishes' coronal half width, mm)."""
+        ins, lock, h = self.insert, self.lock, self.lock_height_mm
+        e = lock.rail_height_mm * math.tan(math.radians(lock.undercut_deg))
+        if e >= lock.rail_width_mm:
             raise ValueError(
-                f"lock: height {h} mm, expected <= dish bottom z - {min_wall} mm = {self.dish_bottom_z_mm - min_wall:.4g} mm"
+                f"lock.undercut_deg: undercut {e:.3g} mm (rail_height_mm x tan), expected < rail_width_mm "
+                f"= {lock.rail_width_mm} mm"
             )
-        if lock.kind == "dovetail":
-            e = lock.rail_height_mm * math.tan(math.radians(lock.undercut_deg))
-            if e >= lock.rail_width_mm:
-                raise ValueError(
-                    f"lock.undercut_deg: undercut {e:.3g} mm (rail_height_mm x tan), expected < rail_width_mm "
-                    f"= {lock.rail_width_mm} mm"
-                )
-            if lock.interference_mm > 0 and lock.rail_clearance_mm > 0:
-                raise ValueError(
-                    f"lock.rail_clearance_mm: {lock.rail_clearance_mm} mm with interference_mm "
-                    f"{lock.interference_mm} mm, expected one of them to be 0 (a fit is either press or clearance)"
-                )
-            if lock.pin_clearance_mm >= lock.pin_diameter_mm / 2:
-                raise ValueError(
-                    f"lock.pin_clearance_mm: {lock.pin_clearance_mm} mm, expected < the pin radius "
-                    f"{lock.pin_diameter_mm / 2} mm"
-                )
-            if lock.interference_mm >= min(lock.rail_width_mm - e, lock.rail_height_mm):
-                raise ValueError(
-                    f"lock.interference_mm: {lock.interference_mm} mm, expected < the rail's free width "
-                    f"{lock.rail_width_mm - e:.3g} mm and rail_height_mm {lock.rail_height_mm} mm"
-                )
-            x_lock = W / 2 - lock.rail_width_mm
-            if x_lock < s2:
-                z_d = self.dish_height_at_mm(x_lock - s2)
-                if z_d - h < min_wall:
-                    raise ValueError(
-                        f"lock.rail_height_mm: only {z_d - h:.3g} mm of PE between the dish and the rail "
-                        f"rebate, expected >= {min_wall} mm"
-                    )
-            r = lock.pin_diameter_mm / 2
-            if lock.pin_depth_mm > T - min_wall:
-                raise ValueError(
-                    f"lock.pin_depth_mm: {lock.pin_depth_mm} mm, expected <= nominal_thickness_mm - {min_wall} mm"
-                )
-            if lock.pin_y_mm - r < -D / 2 + ins.pcl_cutout_depth_mm + 1.0 or lock.pin_y_mm + r > D / 2 - 1.0:
-                raise ValueError(
-                    "lock.pin_y_mm: the pin hole must clear the PCL cut-out and the anterior periphery by 1 mm"
-                )
-            if r > s2 - a_c - 1.0 and r > x_lock - 1.0:
-                raise ValueError("lock.pin_diameter_mm: the pin hole is wider than the central region")
-        else:
-            w = lock.rim_width_mm
-            if w >= ins.outline_corner_radius_mm:
-                raise ValueError(
-                    f"lock.rim_width_mm: {w} mm, expected < insert.outline_corner_radius_mm = "
-                    f"{ins.outline_corner_radius_mm} mm (the rim's inner corner radius must stay > 0)"
-                )
-            if w >= ins.pcl_cutout_depth_mm:
-                raise ValueError(
-                    f"lock.rim_width_mm: {w} mm, expected < insert.pcl_cutout_depth_mm = {ins.pcl_cutout_depth_mm} mm"
-                )
-            if lock.interference_mm >= min(w, lock.rim_height_mm):
-                raise ValueError(
-                    f"lock.interference_mm: {lock.interference_mm} mm, expected < rim_width_mm ({w} mm) and "
-                    f"rim_height_mm ({lock.rim_height_mm} mm)"
-                )
-            dx = W / 2 - w - s2
-            if dx < a_c:
-                z_d = self.dish_height_at_mm(dx)
-                if z_d - h < min_wall:
-                    raise ValueError(
-                        f"lock.rim_height_mm: only {z_d - h:.3g} mm of PE between the dish and the rim step, "
-                        f"expected >= {min_wall} mm"
-                    )
-        # tray
-        if tray.tray_ml_width_mm < W or tray.tray_ap_depth_mm < D:
+        if lock.interference_mm > 0 and lock.rail_clearance_mm > 0:
             raise ValueError(
-                f"tray.tray_ml_width_mm: tray {tray.tray_ml_width_mm} x {tray.tray_ap_depth_mm} mm, expected "
-                f"at least the insert's {W} x {D} mm"
+                f"lock.rail_clearance_mm: {lock.rail_clearance_mm} mm with interference_mm "
+                f"{lock.interference_mm} mm, expected one of them to be 0 (a fit is either press or clearance)"
             )
-        # mesh
-        if self.mesh.size_contact_mm > h:
+        if lock.pin_clearance_mm >= lock.pin_diameter_mm / 2:
             raise ValueError(
-                f"mesh.size_contact_mm: {self.mesh.size_contact_mm} mm, expected <= the lock height {h} mm "
-                f"(at least one element across the lock faces)"
+                f"lock.pin_clearance_mm: {lock.pin_clearance_mm} mm, expected < the pin radius "
+                f"{lock.pin_diameter_mm / 2} mm"
             )
-        return self
+        if lock.interference_mm >= min(lock.rail_width_mm - e, lock.rail_height_mm):
+            raise ValueError(
+                f"lock.interference_mm: {lock.interference_mm} mm, expected < the rail's free width "
+                f"{lock.rail_width_mm - e:.3g} mm and rail_height_mm {lock.rail_height_mm} mm"
+            )
+        x_lock = W / 2 - lock.rail_width_mm
+        if x_lock < s2:
+            z_d = self.dish_height_at_mm(x_lock - s2)
+            if z_d - h < min_wall:
+                raise ValueError(
+                    f"lock.rail_height_mm: only {z_d - h:.3g} mm of PE between the dish and the rail "
+                    f"rebate, expected >= {min_wall} mm"
+                )
+        r = lock.pin_diameter_mm / 2
+        if lock.pin_depth_mm > T - min_wall:
+            raise ValueError(
+                f"lock.pin_depth_mm: {lock.pin_depth_mm} mm, expected <= nominal_thickness_mm - {min_wall} mm"
+            )
+        if lock.pin_y_mm - r < -D / 2 + ins.pcl_cutout_depth_mm + 1.0 or lock.pin_y_mm + r > D / 2 - 1.0:
+            raise ValueError(
+                "lock.pin_y_mm: the pin hole must clear the PCL cut-out and the anterior periphery by 1 mm"
+            )
+        if r > s2 - a_c - 1.0 and r > x_lock - 1.0:
+            raise ValueError("lock.pin_diameter_mm: the pin hole is wider than the central region")
+
+    def _check_rim(self, W: float, s2: float, a_c: float, min_wall: float) -> None:
+        """The PFC-like rim: its width against the outline's corner and the PCL cut-out, the fit, and the PE wall
+        ``min_wall`` (mm) between the dish and the rim step."""
+        ins, lock, h = self.insert, self.lock, self.lock_height_mm
+        w = lock.rim_width_mm
+        if w >= ins.outline_corner_radius_mm:
+            raise ValueError(
+                f"lock.rim_width_mm: {w} mm, expected < insert.outline_corner_radius_mm = "
+                f"{ins.outline_corner_radius_mm} mm (the rim's inner corner radius must stay > 0)"
+            )
+        if w >= ins.pcl_cutout_depth_mm:
+            raise ValueError(
+                f"lock.rim_width_mm: {w} mm, expected < insert.pcl_cutout_depth_mm = {ins.pcl_cutout_depth_mm} mm"
+            )
+        if lock.interference_mm >= min(w, lock.rim_height_mm):
+            raise ValueError(
+                f"lock.interference_mm: {lock.interference_mm} mm, expected < rim_width_mm ({w} mm) and "
+                f"rim_height_mm ({lock.rim_height_mm} mm)"
+            )
+        dx = W / 2 - w - s2
+        if dx < a_c:
+            z_d = self.dish_height_at_mm(dx)
+            if z_d - h < min_wall:
+                raise ValueError(
+                    f"lock.rim_height_mm: only {z_d - h:.3g} mm of PE between the dish and the rim step, "
+                    f"expected >= {min_wall} mm"
+                )
 
 
 def load_design(path: str | Path) -> KneeDesign:
