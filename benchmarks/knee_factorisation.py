@@ -7,6 +7,9 @@ factorisation (the symbolic analysis done once before, as in the Newton) by:
 - ``mumps_lu``: MUMPS LU of K, as the solver does (PETSc's default ordering choice);
 - ``mumps_cholesky_sym``: MUMPS LDL^T of the symmetric part (K + K^T) / 2, marked SPD. K itself is not
   symmetric (the friction's tangent), so this is the cost of a symmetric preconditioner, not a solver of K;
+- ``mumps_lu_solver_options``: MUMPS LU with the solver's options (``SOLVER_OPTIONS``), and with them two variants
+  that keep the factors exact: no threshold pivoting (``CNTL(1) = 0``), and neither scaling nor column permutation
+  (``ICNTL(8) = ICNTL(6) = 0``);
 - ``pardiso_lu_1t`` / ``pardiso_lu_2t``: Intel MKL PARDISO LU of K (real nonsymmetric, ``mtype`` 11) on 1 and 2
   threads, through the ``pypardiso`` package. It is not a dependency of tkrwear: this part runs only with a
   Python that has ``pypardiso`` (``python -m venv pv && pv/bin/pip install pypardiso scipy``), and says so
@@ -43,6 +46,19 @@ from _common import OUT, machine_note, read_typed_csv, refuse, write_tables
 NPZ = OUT / "tmp" / "knee_tangent.npz"
 NAME = "knee_factorisation"
 REPEATS = 4
+#: the solver's own MUMPS options (``fem/bordered.py``: null-pivot detection, workspace relaxation)
+SOLVER_OPTIONS = {"mat_mumps_icntl_24": 1, "mat_mumps_icntl_14": 200}
+#: MUMPS rows: name -> (factorise the symmetric part, PETSc PC type, extra options)
+MUMPS_ROWS = {
+    "mumps_lu": (False, "lu", {}),
+    "mumps_cholesky_sym": (True, "cholesky", {}),
+    "mumps_lu_solver_options": (False, "lu", SOLVER_OPTIONS),
+    # CNTL(1) = 0: no threshold pivoting (the pivots stay in the analysis' order; default 0.01 for LU)
+    "mumps_lu_no_pivoting": (False, "lu", {**SOLVER_OPTIONS, "mat_mumps_cntl_1": 0.0}),
+    # ICNTL(8) = 0: no scaling; ICNTL(6) = 0: no column permutation (maximum transversal)
+    "mumps_lu_no_scaling_no_permutation": (False, "lu", {**SOLVER_OPTIONS, "mat_mumps_icntl_8": 0,
+                                                         "mat_mumps_icntl_6": 0}),
+}
 
 
 def dump(run: Path, at: int) -> None:
@@ -110,14 +126,15 @@ def time_mumps() -> list[dict]:
     S = ((A + A.T) * 0.5).tocsr()
     S.sort_indices()
     rows = []
-    for name, M, pc in (("mumps_lu", A, "lu"), ("mumps_cholesky_sym", S, "cholesky")):
+    for name, (sym, pc, extra) in MUMPS_ROWS.items():
+        M = S if sym else A
         csr = (M.indptr.astype(PETSc.IntType), M.indices.astype(PETSc.IntType), M.data)
         P = PETSc.Mat().createAIJ(size=M.shape, csr=csr, comm=PETSc.COMM_SELF)
         if pc == "cholesky":
             P.setOption(PETSc.Mat.Option.SYMMETRIC, True)
             P.setOption(PETSc.Mat.Option.SPD, True)
         opts, pre = PETSc.Options(), f"kf_{name}_"
-        for k, v in {"ksp_type": "preonly", "pc_type": pc, "pc_factor_mat_solver_type": "mumps"}.items():
+        for k, v in {"ksp_type": "preonly", "pc_type": pc, "pc_factor_mat_solver_type": "mumps", **extra}.items():
             opts[pre + k] = v
         ksp = PETSc.KSP().create(PETSc.COMM_SELF)
         ksp.setOptionsPrefix(pre)
@@ -140,7 +157,8 @@ def time_mumps() -> list[dict]:
             b.getArray()[:] = -rhs[:, k]
             ksp.solve(b, x)
             X[:, k] = x.getArray(readonly=True)
-        rows.append(_row(name, times, X, X_ref, A, rhs, gflop=flops / 1e9, threads=1))
+        rows.append(_row(name, times, X, X_ref, A, rhs, gflop=flops / 1e9, threads=1,
+                         options=" ".join(f"{k}={v}" for k, v in extra.items()) or "-"))
         ksp.destroy()
         P.destroy()
     return rows
@@ -160,11 +178,13 @@ def time_pardiso(threads: int) -> dict:
         solver._call_pardiso(A, np.zeros((A.shape[0], 1)))
         times.append(time.perf_counter() - t0)
     X = solver.solve(A, -rhs)
-    return _row(f"pardiso_lu_{threads}t", times, X, X_ref, A, rhs, gflop=float("nan"), threads=threads)
+    return _row(f"pardiso_lu_{threads}t", times, X, X_ref, A, rhs, gflop=float("nan"), threads=threads,
+                options="-")
 
 
 def write(rows: list[dict]) -> None:
-    old = [r for r in read_typed_csv(OUT / f"{NAME}.csv", ("solver",), ("dofs", "nnz", "threads"))
+    old = [{**r, "options": r.get("options") or "-"}
+           for r in read_typed_csv(OUT / f"{NAME}.csv", ("solver", "options"), ("dofs", "nnz", "threads"))
            if r["solver"] not in {n["solver"] for n in rows}]
     write_tables(NAME, "Knee tangent: numeric factorisation by direct solver", old + rows, [
         machine_note(), f"one tangent of a gait run ({NPZ.name}: `knee_factorisation.py dump RUN`), serial process",
