@@ -19,7 +19,9 @@ def test_the_root_of_a_monotone_cubic_meets_the_force_test(root, slope, cubic, l
     c = regula_falsi(lambda x: calls.append(x) or f(x), a, f(a), b, f(b), ftol=1e-9 * slope, xtol=1e-15)
     assert abs(f(c)) <= 1e-9 * slope or abs(c - root) <= 4e-15 * max(1.0, abs(root))
     assert min(a, b) <= c <= max(a, b)
-    assert len(calls) <= 400
+    # the bisection safeguard at least halves the bracket every 4 evaluations, so it is within 1e-10 (where
+    # |f| <= 1e-9 slope) after 4 log2(width / 1e-10) of them; maxiter (400) alone would not be reached either
+    assert len(calls) <= 4 * math.ceil(math.log2((left + right) / 1e-10)) + 4
 
 
 def test_a_step_function_ends_on_the_bracket_end_with_the_smaller_value():
