@@ -30,12 +30,12 @@ import sys
 import numpy as np
 
 from _common import OUT, add_changes, machine_note, read_typed_csv, without_changes, write_tables
+from knee_micromotion import CYCLE_FIGURES
 
 #: (name, frames, spacing); the first is the reference
 CASES = (("u200", 200, "uniform"), ("u100", 100, "uniform"), ("u50", 50, "uniform"), ("u36", 36, "uniform"), ("u24", 24, "uniform"),
          ("arc24", 24, "arc"), ("load24", 24, "load"), ("load36", 36, "load"))
-COMPARED = ("ap_max_medial_um", "ap_max_lateral_um", "ml_range_um", "ie_range_deg", "cumulative_peak_um",
-            "cumulative_mean_um", "archard_articular_nmm", "archard_backside_nmm", "energy_mo_articular_mm3",
+COMPARED = (*CYCLE_FIGURES, "archard_articular_nmm", "archard_backside_nmm", "energy_mo_articular_mm3",
             "energy_mo_backside_mm3")
 
 

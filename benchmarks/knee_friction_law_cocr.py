@@ -18,7 +18,7 @@ import sys
 import time
 
 from _common import OUT, add_changes, machine_note, read_typed_csv, without_changes, write_tables
-from knee_micromotion import LAWS
+from knee_micromotion import CYCLE_FIGURES, LAWS
 
 #: case -> the contact settings (the tray finish is added); "regularised" and "tray_exact" are the references
 CASES = {
@@ -33,8 +33,7 @@ CASES = {
     "plain_kt0.01": {**LAWS["tray_plain_kt0.05"], "tangential_stiffness_factor": 0.01},
     "defaults": LAWS["default"],
 }
-FIGURES = ("ap_max_medial_um", "ap_max_lateral_um", "ml_range_um", "ie_range_deg", "cumulative_peak_um",
-           "cumulative_mean_um")
+FIGURES = tuple(CYCLE_FIGURES)
 #: the figures compared with the tray's exact stick
 COMPARED = ("ap_max_medial_um", "ap_max_lateral_um", "cumulative_peak_um", "cumulative_mean_um")
 NAME = "knee_friction_law_cocr"

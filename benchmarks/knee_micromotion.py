@@ -56,9 +56,12 @@ LAWS = {"regularised": {"friction_law": "regularised"},
                              "tangential_stiffness_factor": 0.1},
         "tray_plain_kt0.05": {"friction_law": "return_map", "articular_friction_law": "regularised",
                               "tangential_stiffness_factor": 0.05}}
+#: the last cycle's headline figures of a knee benchmark row: column -> ``CycleSummary`` attribute
+CYCLE_FIGURES = {"ap_max_medial_um": "ap_max_medial_um", "ap_max_lateral_um": "ap_max_lateral_um",
+                 "ml_range_um": "ml_range_um", "ie_range_deg": "ie_range_deg",
+                 "cumulative_peak_um": "peak_cumulative_um", "cumulative_mean_um": "mean_cumulative_um"}
 #: the figures compared row by row between the laws (knee_micromotion_law_change.md)
-COMPARED = ("ap_max_medial_um", "ap_max_lateral_um", "ml_range_um", "ie_range_deg", "cumulative_peak_um",
-            "cumulative_mean_um", "newton_iterations", "wall_s")
+COMPARED = (*CYCLE_FIGURES, "newton_iterations", "wall_s")
 
 #: the columns that identify a row of the table (a row with the same values is not rerun)
 KEY = ("material", "tray", "pin_clearance_mm", "rail_clearance_mm", "femur_ml", "size_contact_mm", "friction_law")
@@ -85,11 +88,6 @@ CASES = [
     ("j2", "cocr_polished", 0.2, 0.0, "fixed"),
 ]
 
-
-#: the last cycle's headline figures of a knee benchmark row: column -> ``CycleSummary`` attribute
-CYCLE_FIGURES = {"ap_max_medial_um": "ap_max_medial_um", "ap_max_lateral_um": "ap_max_lateral_um",
-                 "ml_range_um": "ml_range_um", "ie_range_deg": "ie_range_deg",
-                 "cumulative_peak_um": "peak_cumulative_um", "cumulative_mean_um": "mean_cumulative_um"}
 
 
 def cycle_figures(c, columns=tuple(CYCLE_FIGURES)) -> dict:
