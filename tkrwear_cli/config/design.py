@@ -27,7 +27,8 @@ from tkrwear_cli.config.base import Section, format_validation_error
 
 #: Table 1 of the seed thesis (approximate element size on the contact surfaces, mm).
 MESH_LEVEL_SIZE_MM = {"low": 1.397, "medium": 0.889, "high": 0.635}
-
+#: mm of PE kept between any two features of the insert (the lock and the dishes, the pin and the thickness)
+MIN_WALL_MM = 1.5
 
 class InsertDesign(Section):
     """UHMWPE tibial insert (size 3-4, 10 mm nominal thickness, cruciate retaining)."""
@@ -213,9 +214,8 @@ class KneeDesign(Section):
     # ---- cross-field checks ------------------------------------------------------------
     @model_validator(mode="after")
     def _check_geometry(self):
-        ins, fem, lock, tray = self.insert, self.femur, self.lock, self.tray
+        ins, lock, tray = self.insert, self.lock, self.tray
         W, D, T = ins.insert_ml_width_mm, ins.insert_ap_depth_mm, ins.nominal_thickness_mm
-        min_wall = 1.5  # mm of PE kept between any two features
 
         left = T - ins.dish_depth_mm
         if left < ins.min_thickness_under_dish_mm:
@@ -229,18 +229,17 @@ class KneeDesign(Section):
                 f"insert.outline_corner_radius_mm: {ins.outline_corner_radius_mm} mm, expected at most "
                 f"half the smaller of insert_ml_width_mm and insert_ap_depth_mm"
             )
-        self._check_femur(W)
-        a_c = self._check_dishes(W, D)
-        s2 = fem.condyle_spacing_mm / 2
-        h = self.lock_height_mm
+        self._check_femur()
+        self._check_dishes()
+        h, min_wall = self.lock_height_mm, MIN_WALL_MM
         if h > self.dish_bottom_z_mm - min_wall:
             raise ValueError(
                 f"lock: height {h} mm, expected <= dish bottom z - {min_wall} mm = {self.dish_bottom_z_mm - min_wall:.4g} mm"
             )
         if lock.kind == "dovetail":
-            self._check_dovetail(W, D, T, s2, a_c, min_wall)
+            self._check_dovetail()
         else:
-            self._check_rim(W, s2, a_c, min_wall)
+            self._check_rim()
         # tray
         if tray.tray_ml_width_mm < W or tray.tray_ap_depth_mm < D:
             raise ValueError(
@@ -255,9 +254,9 @@ class KneeDesign(Section):
             )
         return self
 
-    def _check_femur(self, W: float) -> None:
-        """The femoral condyles: a J-curve, a torus each, side by side within the insert's ML width ``W`` (mm)."""
-        fem = self.femur
+    def _check_femur(self) -> None:
+        """The femoral condyles: a J-curve, a torus each, side by side within the insert's ML width."""
+        fem, W = self.femur, self.insert.insert_ml_width_mm
         if fem.sagittal_radius_posterior_mm > fem.sagittal_radius_distal_mm:
             raise ValueError(
                 f"femur.sagittal_radius_posterior_mm: {fem.sagittal_radius_posterior_mm} mm, expected "
@@ -284,10 +283,10 @@ class KneeDesign(Section):
                 f"= {fem.condyle_spacing_mm} mm (the condyles would overlap)"
             )
 
-    def _check_dishes(self, W: float, D: float) -> float:
-        """The dishes inside the insert's ``W`` x ``D`` (mm) periphery and clear of the PCL cut-out; returns their
-        coronal half width (mm)."""
+    def _check_dishes(self) -> None:
+        """The dishes inside the insert's periphery and clear of the PCL cut-out."""
         ins, fem = self.insert, self.femur
+        W, D = ins.insert_ml_width_mm, ins.insert_ap_depth_mm
         if ins.dish_depth_mm >= self.dish_coronal_radius_mm:
             raise ValueError(
                 f"insert.dish_depth_mm: {ins.dish_depth_mm} mm, expected < dish coronal radius "
@@ -315,12 +314,12 @@ class KneeDesign(Section):
                 "insert.pcl_cutout_width_mm: expected width <= insert_ml_width_mm / 3 and "
                 "pcl_cutout_depth_mm <= insert_ap_depth_mm / 2"
             )
-        return a_c
 
-    def _check_dovetail(self, W: float, D: float, T: float, s2: float, a_c: float, min_wall: float) -> None:
-        """The dovetail rails and pin: undercut, fit, pin hole and the PE wall ``min_wall`` (mm) to the dishes
-        (``s2`` the half condyle spacing, ``a_c`` the dishes' coronal half width, mm)."""
-        ins, lock, h = self.insert, self.lock, self.lock_height_mm
+    def _check_dovetail(self) -> None:
+        """The dovetail rails and pin: undercut, fit, pin hole and the PE wall ``MIN_WALL_MM`` to the dishes."""
+        ins, lock, h, min_wall = self.insert, self.lock, self.lock_height_mm, MIN_WALL_MM
+        W, D, T = ins.insert_ml_width_mm, ins.insert_ap_depth_mm, ins.nominal_thickness_mm
+        s2, a_c = self.femur.condyle_spacing_mm / 2, self.dish_half_widths_mm()[0]
         e = lock.rail_height_mm * math.tan(math.radians(lock.undercut_deg))
         if e >= lock.rail_width_mm:
             raise ValueError(
@@ -362,10 +361,11 @@ class KneeDesign(Section):
         if r > s2 - a_c - 1.0 and r > x_lock - 1.0:
             raise ValueError("lock.pin_diameter_mm: the pin hole is wider than the central region")
 
-    def _check_rim(self, W: float, s2: float, a_c: float, min_wall: float) -> None:
+    def _check_rim(self) -> None:
         """The PFC-like rim: its width against the outline's corner and the PCL cut-out, the fit, and the PE wall
-        ``min_wall`` (mm) between the dish and the rim step."""
-        ins, lock, h = self.insert, self.lock, self.lock_height_mm
+        ``MIN_WALL_MM`` between the dish and the rim step."""
+        ins, lock, h, min_wall = self.insert, self.lock, self.lock_height_mm, MIN_WALL_MM
+        W, s2, a_c = ins.insert_ml_width_mm, self.femur.condyle_spacing_mm / 2, self.dish_half_widths_mm()[0]
         w = lock.rim_width_mm
         if w >= ins.outline_corner_radius_mm:
             raise ValueError(
